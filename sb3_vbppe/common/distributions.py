@@ -1,0 +1,276 @@
+"""
+Diagonal search distributions over the flattened policy parameters ``theta`` (shape ``(D,)``).
+
+* :class:`DiagonalStudentT`: VBPPE's sampling distribution, updated by eq. (6).
+* :class:`DiagonalGaussian`: EPHE-RW's sampling distribution, updated by weighted maximum likelihood.
+
+Both are ``torch.nn.Module`` s whose whole state lives in registered float64 buffers, so a module's ``state_dict``
+(and hence SB3's save/load) carries it exactly. Sampling takes an explicit ``torch.Generator`` and never touches
+global random state.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+
+import numpy as np
+import torch as th
+from torch import nn
+
+from sb3_vbppe.common.normal_gamma import (
+    Eq6Scale,
+    NormalGammaPrior,
+    weighted_gaussian_mle,
+    weighted_parameter_posterior,
+)
+
+#: Fraction of points of the square [-1, 1]^2 inside the unit disc (pi / 4): the acceptance rate of Bailey's polar
+#: method, used to size the batch of proposals.
+_POLAR_ACCEPTANCE = math.pi / 4.0
+#: Extra proposals drawn on top of the expected need, so that one round almost always suffices.
+_POLAR_OVERDRAW = 1.1
+
+
+def student_t_entropy_per_param(df: float, scale: np.ndarray) -> float:
+    """
+    Mean differential entropy (nats) per coordinate of a diagonal Student-t with common ``df`` and per-coordinate
+    ``scale``: ``(1/D) sum_d [log s_d + (nu+1)/2 (psi((nu+1)/2) - psi(nu/2)) + log(sqrt(nu) B(nu/2, 1/2))]``.
+
+    :param df: degrees of freedom ``nu`` > 0; ``math.inf`` gives the Gaussian limit
+    :param scale: scales ``s_d`` > 0, shape ``(D,)``
+    """
+    nu = float(df)
+    if not nu > 0.0:
+        raise ValueError(f"df must be > 0, got {df}")
+    if math.isinf(nu):
+        return gaussian_entropy_per_param(scale)
+    scale = np.asarray(scale, dtype=np.float64)
+    if scale.size == 0 or not np.all(scale > 0.0) or not np.all(np.isfinite(scale)):
+        raise ValueError("scale must be a non-empty array of finite values > 0")
+    half = th.tensor([0.5 * (nu + 1.0), 0.5 * nu], dtype=th.float64)
+    psi = th.special.digamma(half)
+    log_beta = math.lgamma(0.5 * nu) + math.lgamma(0.5) - math.lgamma(0.5 * (nu + 1.0))
+    constant = 0.5 * (nu + 1.0) * float(psi[0] - psi[1]) + 0.5 * math.log(nu) + log_beta
+    return float(np.mean(np.log(scale))) + constant
+
+
+def gaussian_entropy_per_param(std: np.ndarray) -> float:
+    """
+    Mean differential entropy (nats) per coordinate of a diagonal Gaussian: ``(1/D) sum_d 1/2 log(2 pi e sigma_d**2)``.
+    ``N(0, 1)`` gives ``1.4189...``.
+
+    :param std: standard deviations ``sigma_d`` > 0, shape ``(D,)``
+    """
+    std = np.asarray(std, dtype=np.float64)
+    if std.size == 0 or not np.all(std > 0.0) or not np.all(np.isfinite(std)):
+        raise ValueError("std must be a non-empty array of finite values > 0")
+    return 0.5 * math.log(2.0 * math.pi * math.e) + float(np.mean(np.log(std)))
+
+
+def sample_standard_t(df: float, shape: tuple[int, ...], generator: th.Generator | None = None) -> th.Tensor:
+    """
+    Standard Student-t samples (float64) by Bailey's polar method (Bailey 1994, Math. Comp. 62(206)), which is exact
+    for any real ``df > 0`` and needs only uniforms, so it runs on an explicit ``torch.Generator``: draw ``U, V``
+    uniform on ``(-1, 1)``, keep pairs with ``W = U**2 + V**2 <= 1`` (probability pi/4) and return
+    ``U sqrt(df (W**(-2/df) - 1) / W)``.
+
+    :param df: degrees of freedom > 0
+    :param shape: output shape
+    :param generator: the random generator (``None``: torch's default generator)
+    """
+    n_needed = math.prod(shape)
+    accepted: list[th.Tensor] = []
+    n_have = 0
+    while n_have < n_needed:
+        n_proposals = int((n_needed - n_have) / _POLAR_ACCEPTANCE * _POLAR_OVERDRAW) + 16
+        uv = th.rand((2, n_proposals), generator=generator, dtype=th.float64) * 2.0 - 1.0
+        u, v = uv[0], uv[1]
+        w = u * u + v * v
+        keep = (w <= 1.0) & (w > 0.0)
+        u, w = u[keep], w[keep]
+        accepted.append(u * th.sqrt(df * (th.pow(w, -2.0 / df) - 1.0) / w))
+        n_have += int(u.shape[0])
+    if not accepted:
+        return th.empty(shape, dtype=th.float64)
+    return th.cat(accepted)[:n_needed].reshape(shape)
+
+
+class SearchDistribution(nn.Module, ABC):
+    """
+    A diagonal distribution over flat parameter vectors of dimension ``D``. Subclasses keep their state in float64
+    buffers.
+    """
+
+    @property
+    def dim(self) -> int:
+        """Number of parameters ``D``."""
+        return int(self.mean.shape[0])
+
+    @property
+    @abstractmethod
+    def mean(self) -> th.Tensor:
+        """The location ``(D,)``: the mean where it exists (Student-t: ``df > 1``), and the centre of symmetry."""
+
+    @abstractmethod
+    def sample(self, n: int, generator: th.Generator | None = None) -> th.Tensor:
+        """Draw ``n`` parameter vectors, float64 of shape ``(n, D)``."""
+
+    @abstractmethod
+    def log_prob(self, theta: th.Tensor) -> th.Tensor:
+        """Log-density of each row of ``theta`` ``(n, D)``, summed over coordinates: shape ``(n,)``."""
+
+    @abstractmethod
+    def entropy_per_param(self) -> float:
+        """Differential entropy per coordinate (nats)."""
+
+    @abstractmethod
+    def update(self, samples: np.ndarray, weights: np.ndarray) -> None:
+        """Replace the state by the update from weighted samples ``(J, D)`` with weights ``(J,)``."""
+
+    @staticmethod
+    def _check_n(n: int) -> int:
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+            raise ValueError(f"n must be a non-negative integer, got {n!r}")
+        return int(n)
+
+
+def _as_buffer(value: np.ndarray | float) -> th.Tensor:
+    return th.as_tensor(np.asarray(value, dtype=np.float64)).clone()
+
+
+class DiagonalStudentT(SearchDistribution):
+    """
+    VBPPE's search distribution: independent Student-t coordinates with a common ``df``.
+
+    ``df = math.inf`` is the Gaussian limit ``N(loc, scale**2)``: VBPPE's initial ``N(0, init_std**2)`` is this class
+    with ``df = inf``, and eq. (6) gives it a finite ``df`` at the first update.
+
+    :param df: degrees of freedom ``nu`` > 0, or ``math.inf``
+    :param loc: location ``(D,)``
+    :param scale: scale ``(D,)``, > 0
+    :param prior: Normal-Gamma prior used by :meth:`update`
+    :param eq6_scale: scale reading of eq. (6) used by :meth:`update` (see :data:`~sb3_vbppe.common.normal_gamma.Eq6Scale`)
+    """
+
+    def __init__(
+        self,
+        df: float,
+        loc: np.ndarray,
+        scale: np.ndarray,
+        prior: NormalGammaPrior = NormalGammaPrior(),
+        eq6_scale: Eq6Scale = "results",
+    ) -> None:
+        super().__init__()
+        self.prior = prior
+        self.eq6_scale = eq6_scale
+        self.df: th.Tensor
+        self.loc: th.Tensor
+        self.scale: th.Tensor
+        self.register_buffer("df", _as_buffer(df))
+        self.register_buffer("loc", _as_buffer(loc))
+        self.register_buffer("scale", _as_buffer(scale))
+        self._set(df, loc, scale)
+
+    def _set(self, df: float, loc: np.ndarray, scale: np.ndarray) -> None:
+        loc_t, scale_t = _as_buffer(loc), _as_buffer(scale)
+        if loc_t.ndim != 1 or loc_t.shape != scale_t.shape or loc_t.numel() == 0:
+            raise ValueError(f"loc and scale must be non-empty 1-D arrays of one shape, got {loc_t.shape}, {scale_t.shape}")
+        if not float(df) > 0.0:
+            raise ValueError(f"df must be > 0 (or math.inf), got {df}")
+        if not bool(th.isfinite(loc_t).all()) or not bool((scale_t > 0).all()) or not bool(th.isfinite(scale_t).all()):
+            raise ValueError("loc must be finite and scale finite and > 0")
+        self.df.copy_(_as_buffer(df))
+        if self.loc.shape != loc_t.shape:
+            self.loc = loc_t
+            self.scale = scale_t
+        else:
+            self.loc.copy_(loc_t)
+            self.scale.copy_(scale_t)
+
+    @property
+    def mean(self) -> th.Tensor:
+        return self.loc
+
+    @property
+    def is_gaussian(self) -> bool:
+        """Whether ``df`` is infinite (the Gaussian limit)."""
+        return math.isinf(float(self.df))
+
+    def _torch_dist(self) -> th.distributions.Distribution:
+        if self.is_gaussian:
+            return th.distributions.Normal(self.loc, self.scale, validate_args=False)
+        return th.distributions.StudentT(self.df, self.loc, self.scale, validate_args=False)
+
+    def sample(self, n: int, generator: th.Generator | None = None) -> th.Tensor:
+        n = self._check_n(n)
+        if self.is_gaussian:
+            z = th.randn((n, self.dim), generator=generator, dtype=th.float64)
+        else:
+            z = sample_standard_t(float(self.df), (n, self.dim), generator)
+        return self.loc + self.scale * z
+
+    def log_prob(self, theta: th.Tensor) -> th.Tensor:
+        return self._torch_dist().log_prob(th.as_tensor(theta, dtype=th.float64)).sum(dim=-1)
+
+    def entropy_per_param(self) -> float:
+        return student_t_entropy_per_param(float(self.df), self.scale.numpy())
+
+    def update(self, samples: np.ndarray, weights: np.ndarray) -> None:
+        """Eq. (6): the weighted Normal-Gamma posterior's Student-t, with this distribution's prior and scale reading."""
+        params = weighted_parameter_posterior(samples, weights, self.prior, self.eq6_scale)
+        self._set(float(params.df), params.loc, params.scale)
+
+
+class DiagonalGaussian(SearchDistribution):
+    """
+    Independent Gaussian coordinates: VBPPE's initial ``N(0, init_std**2)`` and EPHE-RW's search distribution.
+
+    :param mean: mean ``(D,)``
+    :param std: standard deviation ``(D,)``, > 0
+    :param min_std: floor on the standard deviation applied by :meth:`update` (the paper's EPHE-RW: 1e-3)
+    """
+
+    def __init__(self, mean: np.ndarray, std: np.ndarray, min_std: float = 0.0) -> None:
+        super().__init__()
+        if not (math.isfinite(float(min_std)) and float(min_std) >= 0.0):
+            raise ValueError(f"min_std must be finite and >= 0, got {min_std}")
+        self.min_std = float(min_std)
+        self.loc: th.Tensor
+        self.std: th.Tensor
+        self.register_buffer("loc", _as_buffer(mean))
+        self.register_buffer("std", _as_buffer(std))
+        self._set(mean, std)
+
+    def _set(self, mean: np.ndarray, std: np.ndarray) -> None:
+        mean_t, std_t = _as_buffer(mean), _as_buffer(std)
+        if mean_t.ndim != 1 or mean_t.shape != std_t.shape or mean_t.numel() == 0:
+            raise ValueError(f"mean and std must be non-empty 1-D arrays of one shape, got {mean_t.shape}, {std_t.shape}")
+        if not bool(th.isfinite(mean_t).all()) or not bool((std_t > 0).all()) or not bool(th.isfinite(std_t).all()):
+            raise ValueError("mean must be finite and std finite and > 0")
+        if self.loc.shape != mean_t.shape:
+            self.loc = mean_t
+            self.std = std_t
+        else:
+            self.loc.copy_(mean_t)
+            self.std.copy_(std_t)
+
+    @property
+    def mean(self) -> th.Tensor:
+        return self.loc
+
+    def sample(self, n: int, generator: th.Generator | None = None) -> th.Tensor:
+        n = self._check_n(n)
+        return self.loc + self.std * th.randn((n, self.dim), generator=generator, dtype=th.float64)
+
+    def log_prob(self, theta: th.Tensor) -> th.Tensor:
+        dist = th.distributions.Normal(self.loc, self.std, validate_args=False)
+        return dist.log_prob(th.as_tensor(theta, dtype=th.float64)).sum(dim=-1)
+
+    def entropy_per_param(self) -> float:
+        return gaussian_entropy_per_param(self.std.numpy())
+
+    def update(self, samples: np.ndarray, weights: np.ndarray) -> None:
+        """Weighted maximum likelihood (EPHE-RW) with this distribution's ``min_std`` floor."""
+        mean, std = weighted_gaussian_mle(samples, weights, self.min_std)
+        self._set(mean, std)

@@ -1,0 +1,250 @@
+"""
+The inverse temperature ``beta`` and the KL budget ``c1`` (paper eqs. 10-14, Algorithm 1 line 11).
+
+Notation (``../shared/ALGORITHM.md`` sections 1, 2): for candidates ``j = 1..J`` with posterior mean return ``r_j``,
+variance of the mean ``v_j`` and log-density ``log p_j`` under the sampling distribution,
+
+* ``H_j(beta) = beta r_j + beta**2 / 2 v_j - (1 - alpha) log p_j``                         (eq. 11, flat prior phi)
+* ``c2 = mean_j log p_j``                                                                  (eq. 13)
+* ``F(beta) = (1 / beta) [logmeanexp_j H_j(beta) + alpha c1 + (1 - alpha) c2]``            (eq. 10)
+* ``w_tilde = softmax_j H_j(beta)``, ``ESS = 1 / sum_j w_tilde_j**2``                      (eq. 12, ESS)
+
+``F`` is convex in ``1 / beta``, so for a fixed ``c1`` its minimiser ``beta*(c1)`` is the root of the first-order
+condition ``L(beta) = alpha c1`` with
+
+    ``L(beta) = KL(w_tilde || uniform) + beta**2 / 2 sum_j w_tilde_j v_j + (1 - alpha) (sum_j w_tilde_j log p_j - c2)``
+
+which increases with ``beta``. The constraints of eq. (14), as resolved by ALGORITHM.md, are
+``c1 <= kl_bound`` and ``ESS >= ess_bound``: ``c1`` grows from 0 towards ``kl_bound`` and stops where the ESS bound
+would be broken. Because ``beta*(c1)`` is increasing, that line search over ``c1`` is a search over ``beta`` between
+``beta*(0)`` and ``beta*(kl_bound)``; every solve is a bisection on ``log beta``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+#: ``beta`` is searched in ``[BETA_RANGE**-1, BETA_RANGE] / s``, where ``s`` is the scale of the rewards (the larger of
+#: ``max(r) - min(r)`` and ``sqrt(mean(v))``; 1 when both are 0). At ``beta s = 1e-12`` the weights are uniform to machine
+#: precision, at ``beta s = 1e12`` they are the ``beta -> infinity`` limit, so the range loses nothing. When ``F`` has no
+#: finite minimiser (it keeps decreasing, e.g. all returns equal with ``alpha = 1``), ``beta`` is the upper end: the
+#: documented cap.
+BETA_RANGE = 1e12
+#: Reward scales below this are raised to it, so that ``beta <= BETA_RANGE / MIN_REWARD_SCALE`` stays finite
+#: (spreads of 1e-200 in the returns carry no information a float64 policy could act on).
+MIN_REWARD_SCALE = 1e-200
+#: Bisection stops when the bracket on ``log beta`` is narrower than this (a relative accuracy of ``beta`` of 1e-12).
+LOG_BETA_TOL = 1e-12
+#: Safety net for the bisection loop: ``log2(2 * log(BETA_RANGE) / LOG_BETA_TOL)`` is about 46 halvings.
+MAX_BISECTIONS = 200
+
+#: Which constraint decided the solution:
+#:
+#: * ``"kl"``: ``c1 = kl_bound`` with ``ESS >= ess_bound``; ``beta = beta*(kl_bound)``.
+#: * ``"ess"``: the ESS bound binds at some ``0 <= c1 < kl_bound``: ``ESS >= ess_bound`` with ``ESS`` equal to the bound
+#:   up to the bisection tolerance.
+#: * ``"ess_at_zero"``: even ``c1 = 0`` breaks the ESS bound; ``c1 = 0`` and ``beta = beta*(0)`` are used (ESS < bound).
+#: * ``"cap"``: ``c1 = kl_bound`` but ``F`` has no finite minimiser; ``beta`` is the cap (see :data:`BETA_RANGE`).
+SolveStatus = Literal["kl", "ess", "ess_at_zero", "cap"]
+
+
+@dataclass(frozen=True)
+class TemperatureSolution:
+    """
+    Result of :func:`solve_temperature`.
+
+    :ivar beta: inverse temperature (units: 1 / return)
+    :ivar c1: KL budget actually used, ``0 <= c1 <= kl_bound``
+    :ivar weights: normalised weights ``w_tilde`` (eq. 12), shape ``(J,)``, summing to 1
+    :ivar kl: ``KL(w_tilde || uniform)`` in nats, in ``[0, log J]``
+    :ivar ess: effective sample size ``1 / sum w_tilde**2``, in ``[1, J]``
+    :ivar objective: ``F(beta)`` of eq. (10) at the solution (units: return)
+    :ivar c2: ``mean_j log p_j`` (eq. 13)
+    :ivar status: which constraint decided the solution, see :data:`SolveStatus`
+    """
+
+    beta: float
+    c1: float
+    weights: np.ndarray
+    kl: float
+    ess: float
+    objective: float
+    c2: float
+    status: SolveStatus
+
+
+def _check_vector(name: str, value: np.ndarray, n: int | None = None) -> np.ndarray:
+    array = np.asarray(value, dtype=np.float64)
+    if array.ndim != 1:
+        raise ValueError(f"{name} must be a 1-D array, got shape {array.shape}")
+    if n is not None and array.shape[0] != n:
+        raise ValueError(f"{name} must have shape ({n},), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite; it holds NaN or inf")
+    return array
+
+
+def _check_real(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    return value
+
+
+def _softmax(h: np.ndarray) -> np.ndarray:
+    e = np.exp(h - h.max())
+    return e / e.sum()
+
+
+def _kl_to_uniform(w: np.ndarray) -> float:
+    """``KL(w || uniform) = sum w log(J w)`` with ``0 log 0 = 0``, clipped into ``[0, log J]`` against rounding."""
+    n = w.shape[0]
+    positive = w > 0.0
+    kl = float(np.sum(w[positive] * np.log(n * w[positive])))
+    return min(max(kl, 0.0), math.log(n))
+
+
+def _bisect_log_beta(g: Callable[[float], float], lo: float, hi: float) -> float:
+    """
+    Bisection for the sign change of an increasing function ``g`` of ``x = log beta`` on ``[lo, hi]``.
+
+    Returns ``lo`` if ``g(lo) >= 0``, ``hi`` if ``g(hi) <= 0``, and otherwise the left end of the final bracket
+    (where ``g <= 0``), so that inequality constraints written as ``g <= 0`` hold exactly at the returned point.
+    """
+    if g(lo) >= 0.0:
+        return lo
+    if g(hi) <= 0.0:
+        return hi
+    for _ in range(MAX_BISECTIONS):
+        if hi - lo <= LOG_BETA_TOL:
+            break
+        mid = 0.5 * (lo + hi)
+        if g(mid) <= 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def solve_temperature(
+    r_tilde: np.ndarray,
+    v_tilde: np.ndarray,
+    log_prob: np.ndarray,
+    alpha: float,
+    kl_bound: float,
+    ess_bound: float,
+) -> TemperatureSolution:
+    """
+    Choose ``beta`` and ``c1`` (eq. 14 as resolved in ``../shared/ALGORITHM.md`` section 2) and return the weights.
+
+    ``c1`` is the largest value in ``[0, kl_bound]`` whose minimiser ``beta*(c1)`` of ``F`` keeps ``ESS >= ess_bound``;
+    if already ``c1 = 0`` breaks the ESS bound, ``c1 = 0`` is used. With ``alpha = 1`` and ``v_tilde = 0`` this is
+    the episodic REPS dual with KL bound ``kl_bound``. With ``alpha = 0``, ``F`` does not depend on ``c1`` (there is no
+    KL term): ``beta = beta*(0)`` and ``c1`` is reported as ``kl_bound`` if the ESS bound holds, else 0.
+
+    The solution is invariant to adding a constant to ``r_tilde`` or to ``log_prob``, and scaling ``(r, v)`` to
+    ``(s r, s**2 v)`` divides ``beta`` by ``s`` when ``alpha = 1``. It is computed stably for returns of any scale.
+
+    :param r_tilde: posterior mean return of each candidate (eq. 7), shape ``(J,)``
+    :param v_tilde: posterior variance of each mean return (eq. 8), shape ``(J,)``, >= 0 (all zeros for EPHE-RW)
+    :param log_prob: ``log p(theta_j)`` summed over coordinates, shape ``(J,)``
+    :param alpha: entropy coefficient in ``[0, 1]`` (the paper: ``1 - 1/D``)
+    :param kl_bound: ``delta_KL`` > 0, the bound on ``c1`` (the paper: 0.5)
+    :param ess_bound: ``delta_ESS`` in ``[1, J]``, the lower bound on the ESS (the paper: ``J / 2``)
+    :return: the :class:`TemperatureSolution`
+    """
+    r = _check_vector("r_tilde", r_tilde)
+    n = r.shape[0]
+    if n < 2:
+        raise ValueError(f"at least 2 candidates are needed, got {n}")
+    v = _check_vector("v_tilde", v_tilde, n)
+    if np.any(v < 0.0):
+        raise ValueError(f"v_tilde must be >= 0, got min {v.min()}")
+    logp = _check_vector("log_prob", log_prob, n)
+    alpha = _check_real("alpha", alpha)
+    if not 0.0 <= alpha <= 1.0:
+        raise ValueError(f"alpha must be in [0, 1], got {alpha}")
+    kl_bound = _check_real("kl_bound", kl_bound)
+    if kl_bound <= 0.0:
+        raise ValueError(f"kl_bound must be > 0, got {kl_bound}")
+    ess_bound = _check_real("ess_bound", ess_bound)
+    if not 1.0 <= ess_bound <= n:
+        raise ValueError(f"ess_bound must be in [1, J] = [1, {n}], got {ess_bound}")
+
+    # Work in normalised units, b = beta * scale: shift the returns so the best is 0 (this keeps full precision in the
+    # differences between the leading candidates, which decide the weights at large beta, also for returns like
+    # 1e9 + small noise) and divide by the reward scale (no overflow of beta**2 v).
+    r_max = float(r.max())
+    scale = max(float(r_max - r.min()), math.sqrt(float(v.mean())))
+    if not scale > 0.0 or not math.isfinite(scale):
+        scale = 1.0
+    scale = max(scale, MIN_REWARD_SCALE)
+    r_n = (r - r_max) / scale
+    v_n = (v / scale) / scale
+    v_n_min = float(v_n.min())
+    v_n_c = v_n - v_n_min
+    c2 = float(logp.mean())
+    logp_c = logp - c2
+    entropy_coef = 1.0 - alpha
+    lo, hi = -math.log(BETA_RANGE), math.log(BETA_RANGE)
+
+    def log_weights_at(x: float) -> np.ndarray:
+        """``H_j`` at ``b = exp(x)``, up to a constant (eq. 11)."""
+        b = math.exp(x)
+        return b * r_n + 0.5 * b * b * v_n_c - entropy_coef * logp_c
+
+    def weights_at(x: float) -> np.ndarray:
+        return _softmax(log_weights_at(x))
+
+    def lagrangian(x: float) -> float:
+        """``L(beta)`` of the first-order condition (module docstring); ``beta**2 v = b**2 v_n``."""
+        b = math.exp(x)
+        w = weights_at(x)
+        return _kl_to_uniform(w) + 0.5 * b * b * float(w @ v_n) + entropy_coef * float(w @ logp_c)
+
+    def ess_at(x: float) -> float:
+        w = weights_at(x)
+        return 1.0 / float(w @ w)
+
+    # beta*(c1) for c1 = 0 and c1 = kl_bound (with alpha = 0 there is no c1 dependence: both are beta*(0)).
+    target = alpha * kl_bound
+    x_zero = _bisect_log_beta(lagrangian, lo, hi)
+    x_kl = _bisect_log_beta(lambda x: lagrangian(x) - target, lo, hi) if alpha > 0.0 else x_zero
+    capped = x_kl == hi and lagrangian(hi) < target
+    status: SolveStatus
+
+    if ess_at(x_kl) >= ess_bound:
+        x, c1, status = x_kl, kl_bound, ("cap" if capped else "kl")
+    elif ess_at(x_zero) < ess_bound:
+        x, c1, status = x_zero, 0.0, "ess_at_zero"
+    else:
+        # ESS >= bound at x_zero and < bound at x_kl: bisect for the crossing, keeping the side where ESS >= bound.
+        x = _bisect_log_beta(lambda x: ess_bound - ess_at(x), x_zero, x_kl)
+        c1 = min(max(lagrangian(x) / alpha, 0.0), kl_bound)
+        status = "ess"
+
+    b = math.exp(x)
+    h = log_weights_at(x)
+    h_max = float(h.max())
+    w = _softmax(h)
+    log_mean_exp = h_max + math.log(float(np.mean(np.exp(h - h_max))))
+    # F of eq. (10) in the original units: the centring shifts are added back, and (1 - alpha) c2 cancels.
+    objective = scale * ((log_mean_exp + alpha * c1) / b + 0.5 * b * v_n_min) + r_max
+    beta = b / scale
+    return TemperatureSolution(
+        beta=beta,
+        c1=float(c1),
+        weights=w,
+        kl=_kl_to_uniform(w),
+        ess=1.0 / float(w @ w),
+        objective=float(objective),
+        c2=c2,
+        status=status,
+    )
