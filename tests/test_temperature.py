@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from scipy import optimize, special
 
 from sb3_vbppe.common import BETA_RANGE, mean_reward_posterior, solve_temperature
+from sb3_vbppe.common.temperature import MIN_REWARD_SCALE
 
 
 def independent_objective(beta, r, v, logp, alpha, c1):
@@ -251,6 +252,7 @@ def test_property_scale_equivariance_alpha_one(problem, s):
     a = solve_temperature(r, v, logp, alpha=1.0, kl_bound=kl_bound, ess_bound=ess_bound)
     b = solve_temperature(s * r, s * s * v, logp, alpha=1.0, kl_bound=kl_bound, ess_bound=ess_bound)
     assert b.status == a.status
-    if a.status != "cap" or np.ptp(r) > 0 or np.any(v > 0):  # the cap of a reward-free problem has no scale
+    reward_scale = max(np.ptp(r), np.sqrt(np.mean(v))) * min(s, 1.0)
+    if reward_scale > MIN_REWARD_SCALE:  # below it (and for reward-free problems) beta is the documented cap
         assert b.beta == pytest.approx(a.beta / s, rel=1e-6)
     np.testing.assert_allclose(b.weights, a.weights, atol=1e-6)
