@@ -24,6 +24,7 @@ from sb3_vbppe.common.normal_gamma import (
     weighted_gaussian_mle,
     weighted_parameter_posterior,
 )
+from sb3_vbppe.common.validation import check_int, check_real
 
 #: Fraction of points of the square [-1, 1]^2 inside the unit disc (pi / 4): the acceptance rate of Bailey's polar
 #: method, used to size the batch of proposals.
@@ -121,18 +122,16 @@ class SearchDistribution(nn.Module, ABC):
         """Log-density of each row of ``theta`` ``(n, D)``, summed over coordinates: shape ``(n,)``."""
 
     @abstractmethod
+    def log_scale(self) -> th.Tensor:
+        """Log of the per-coordinate scale (Student-t scale or Gaussian std), shape ``(D,)``."""
+
+    @abstractmethod
     def entropy_per_param(self) -> float:
         """Differential entropy per coordinate (nats)."""
 
     @abstractmethod
     def update(self, samples: np.ndarray, weights: np.ndarray) -> None:
         """Replace the state by the update from weighted samples ``(J, D)`` with weights ``(J,)``."""
-
-    @staticmethod
-    def _check_n(n: int) -> int:
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
-            raise ValueError(f"n must be a non-negative integer, got {n!r}")
-        return int(n)
 
 
 def _as_buffer(value: np.ndarray | float) -> th.Tensor:
@@ -203,7 +202,7 @@ class DiagonalStudentT(SearchDistribution):
         return th.distributions.StudentT(self.df, self.loc, self.scale, validate_args=False)
 
     def sample(self, n: int, generator: th.Generator | None = None) -> th.Tensor:
-        n = self._check_n(n)
+        n = check_int("n", n, low=0)
         if self.is_gaussian:
             z = th.randn((n, self.dim), generator=generator, dtype=th.float64)
         else:
@@ -212,6 +211,9 @@ class DiagonalStudentT(SearchDistribution):
 
     def log_prob(self, theta: th.Tensor) -> th.Tensor:
         return self._torch_dist().log_prob(th.as_tensor(theta, dtype=th.float64)).sum(dim=-1)
+
+    def log_scale(self) -> th.Tensor:
+        return self.scale.log()
 
     def entropy_per_param(self) -> float:
         return student_t_entropy_per_param(float(self.df), self.scale.numpy())
@@ -233,9 +235,7 @@ class DiagonalGaussian(SearchDistribution):
 
     def __init__(self, mean: np.ndarray, std: np.ndarray, min_std: float = 0.0) -> None:
         super().__init__()
-        if not (math.isfinite(float(min_std)) and float(min_std) >= 0.0):
-            raise ValueError(f"min_std must be finite and >= 0, got {min_std}")
-        self.min_std = float(min_std)
+        self.min_std = check_real("min_std", min_std, low=0.0)
         self.loc: th.Tensor
         self.std: th.Tensor
         self.register_buffer("loc", _as_buffer(mean))
@@ -260,12 +260,15 @@ class DiagonalGaussian(SearchDistribution):
         return self.loc
 
     def sample(self, n: int, generator: th.Generator | None = None) -> th.Tensor:
-        n = self._check_n(n)
+        n = check_int("n", n, low=0)
         return self.loc + self.std * th.randn((n, self.dim), generator=generator, dtype=th.float64)
 
     def log_prob(self, theta: th.Tensor) -> th.Tensor:
         dist = th.distributions.Normal(self.loc, self.std, validate_args=False)
         return dist.log_prob(th.as_tensor(theta, dtype=th.float64)).sum(dim=-1)
+
+    def log_scale(self) -> th.Tensor:
+        return self.std.log()
 
     def entropy_per_param(self) -> float:
         return gaussian_entropy_per_param(self.std.numpy())

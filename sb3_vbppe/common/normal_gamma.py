@@ -17,6 +17,8 @@ from typing import Literal
 
 import numpy as np
 
+from sb3_vbppe.common.validation import check_real
+
 #: How the Student-t scale of eq. (6) is read (``../shared/ALGORITHM.md`` section 3).
 #:
 #: * ``"results"`` (default): ``scale**2 = beta_J / alpha_J``, the reading that reproduces the paper's figures and tables.
@@ -24,15 +26,6 @@ import numpy as np
 #:   exactly as eq. (6) is printed.
 Eq6Scale = Literal["results", "printed"]
 EQ6_SCALES: tuple[str, ...] = ("results", "printed")
-
-
-def _check_finite_real(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}")
-    return value
 
 
 @dataclass(frozen=True)
@@ -56,12 +49,10 @@ class NormalGammaPrior:
     beta0: float = 0.5e-7
 
     def __post_init__(self) -> None:
-        for name in ("mu0", "kappa0", "alpha0", "beta0"):
-            object.__setattr__(self, name, _check_finite_real(name, getattr(self, name)))
-        if self.kappa0 <= 0.0:
-            raise ValueError(f"kappa0 must be > 0, got {self.kappa0}")
-        if self.beta0 < 0.0:
-            raise ValueError(f"beta0 must be >= 0, got {self.beta0}")
+        object.__setattr__(self, "mu0", check_real("mu0", self.mu0))
+        object.__setattr__(self, "kappa0", check_real("kappa0", self.kappa0, low=0.0, low_inclusive=False))
+        object.__setattr__(self, "alpha0", check_real("alpha0", self.alpha0))
+        object.__setattr__(self, "beta0", check_real("beta0", self.beta0, low=0.0))
 
 
 @dataclass(frozen=True)
@@ -255,9 +246,7 @@ def weighted_gaussian_mle(samples: np.ndarray, weights: np.ndarray, min_std: flo
     :param min_std: floor on the standard deviation, >= 0 (the paper's EPHE-RW baseline uses 1e-3)
     :return: ``(mean, std)``, each of shape ``(D,)``
     """
-    min_std = _check_finite_real("min_std", min_std)
-    if min_std < 0.0:
-        raise ValueError(f"min_std must be >= 0, got {min_std}")
+    min_std = check_real("min_std", min_std, low=0.0)
     samples = _check_matrix("samples", samples)
     w = check_weights(weights, samples.shape[0])
     w = w / w.sum()

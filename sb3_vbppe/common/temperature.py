@@ -29,6 +29,8 @@ from typing import Literal
 
 import numpy as np
 
+from sb3_vbppe.common.validation import check_real
+
 #: ``beta`` is searched in ``[BETA_RANGE**-1, BETA_RANGE] / s``, where ``s`` is the scale of the rewards (the larger of
 #: ``max(r) - min(r)`` and ``sqrt(mean(v))``; 1 when both are 0). At ``beta s = 1e-12`` the weights are uniform to machine
 #: precision, at ``beta s = 1e12`` they are the ``beta -> infinity`` limit, so the range loses nothing. When ``F`` has no
@@ -87,15 +89,6 @@ def _check_vector(name: str, value: np.ndarray, n: int | None = None) -> np.ndar
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name} must be finite; it holds NaN or inf")
     return array
-
-
-def _check_real(name: str, value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}")
-    return value
 
 
 def _softmax(h: np.ndarray) -> np.ndarray:
@@ -168,15 +161,9 @@ def solve_temperature(
     if np.any(v < 0.0):
         raise ValueError(f"v_tilde must be >= 0, got min {v.min()}")
     logp = _check_vector("log_prob", log_prob, n)
-    alpha = _check_real("alpha", alpha)
-    if not 0.0 <= alpha <= 1.0:
-        raise ValueError(f"alpha must be in [0, 1], got {alpha}")
-    kl_bound = _check_real("kl_bound", kl_bound)
-    if kl_bound <= 0.0:
-        raise ValueError(f"kl_bound must be > 0, got {kl_bound}")
-    ess_bound = _check_real("ess_bound", ess_bound)
-    if not 1.0 <= ess_bound <= n:
-        raise ValueError(f"ess_bound must be in [1, J] = [1, {n}], got {ess_bound}")
+    alpha = check_real("alpha", alpha, 0.0, 1.0)
+    kl_bound = check_real("kl_bound", kl_bound, low=0.0, low_inclusive=False)
+    ess_bound = check_real("ess_bound", ess_bound, 1.0, float(n))
 
     # Work in normalised units, b = beta * scale: shift the returns so the best is 0 (this keeps full precision in the
     # differences between the leading candidates, which decide the weights at large beta, also for returns like

@@ -1,0 +1,364 @@
+"""
+Shared machinery of VBPPE and EPHE-RW: one iteration of Algorithm 1 as an SB3 ``BaseAlgorithm``.
+
+Per iteration (Algorithm 1, lines 2-13): sample ``J`` candidates from the search distribution, evaluate each for ``K``
+episodes (:func:`~sb3_vbppe.common.rollout.evaluate_population`), estimate each candidate's mean return
+(:meth:`ParameterExplorationAlgorithm._reward_estimate`, the one place the two algorithms differ besides the
+distribution), solve for ``beta`` and ``c1`` (:func:`~sb3_vbppe.common.temperature.solve_temperature`), update the
+search distribution with weights ``w = J * w_tilde`` and draw a new acting ensemble.
+
+An iteration is atomic: a callback that stops training, a KeyboardInterrupt or an error during it leaves the model
+exactly as it was after the last completed iteration, and a save made during it (e.g. by ``CheckpointCallback``)
+stores that state, so resuming from it repeats the interrupted iteration exactly.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from abc import abstractmethod
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.utils import safe_mean
+from stable_baselines3.common.vec_env import VecEnv
+from torch import nn
+
+from sb3_vbppe.common.distributions import SearchDistribution
+from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, MlpPolicy, ParameterPolicy, check_spaces
+from sb3_vbppe.common.rollout import evaluate_population
+from sb3_vbppe.common.temperature import TemperatureSolution, solve_temperature
+from sb3_vbppe.common.validation import check_int, check_real
+
+SelfParameterExplorationAlgorithm = TypeVar("SelfParameterExplorationAlgorithm", bound="ParameterExplorationAlgorithm")
+
+#: Env seeds drawn from the algorithm's generator lie in ``[0, ENV_SEED_HIGH)`` (VecEnvs add the env index).
+ENV_SEED_HIGH = 2**31 - 2**20
+
+
+class GeneratorState(nn.Module):
+    """
+    The algorithm's own ``torch.Generator`` with its state in a buffer, so SB3's state-dict path saves and restores it.
+
+    The buffer holds the state at the last completed iteration (:meth:`commit`); the live generator runs ahead during
+    an iteration and is put back by :meth:`rollback` or by loading a state dict.
+    """
+
+    def __init__(self, seed: int | None = None) -> None:
+        super().__init__()
+        self.generator = th.Generator()
+        if seed is None:
+            self.generator.seed()
+        else:
+            self.generator.manual_seed(seed)
+        self.state: th.Tensor
+        self.register_buffer("state", self.generator.get_state())
+
+    def commit(self) -> None:
+        """Record the live generator state as the saved one."""
+        self.state.copy_(self.generator.get_state())
+
+    def rollback(self) -> None:
+        """Return the live generator to the saved state."""
+        self.generator.set_state(self.state.cpu())
+
+    def _load_from_state_dict(self, *args: Any, **kwargs: Any) -> None:
+        super()._load_from_state_dict(*args, **kwargs)
+        self.rollback()
+
+
+class ParameterExplorationAlgorithm(BaseAlgorithm):
+    """
+    Base class of parameter-based policy exploration with a population evaluated in batches (Algorithm 1).
+
+    :param policy: the policy (``"MlpPolicy"`` or a :class:`~sb3_vbppe.common.policies.ParameterPolicy` subclass)
+    :param env: the environment (a Gym env, a VecEnv with ``1 <= n_envs <= J * K``, or a registered env id)
+    :param population_size: ``J``, candidates per iteration, >= 2 (the paper: 26)
+    :param n_eval_episodes: ``K``, episodes per candidate, >= 1 (the paper: 26)
+    :param kl_bound: ``delta_KL`` > 0, the bound on ``c1`` (the paper: 0.5)
+    :param ess_fraction: the ESS bound as a fraction of ``J``, in ``(0, 1]`` (the paper: 0.5, i.e. 13 of 26); the
+        bound itself is ``max(1, ess_fraction * J)``
+    :param alpha: entropy coefficient in ``[0, 1]``; ``None`` means the paper's ``1 - 1/D``
+    :param init_std: standard deviation of the initial ``N(0, init_std**2)`` per parameter, > 0 (the paper: 1)
+    :param ensemble_size: ``M``, parameter vectors averaged when acting, >= 0; 0 acts with the mean parameters
+    :param policy_kwargs: passed to the policy (``net_arch``, ``activation_fn``)
+    :param stats_window_size: episodes averaged for ``rollout/ep_rew_mean`` and ``rollout/ep_len_mean``
+    :param tensorboard_log: TensorBoard log folder (``None``: no TensorBoard)
+    :param seed: seed of the algorithm's generator (candidates, ensembles, env seeds) and of the global RNGs
+    :param verbose: 0 silent, 1 training information, 2 debug
+    :param device: device of the policy (the search distribution and its float64 maths stay on the CPU)
+    :param _init_setup_model: whether to build the model at construction (SB3 convention)
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: ParameterPolicy
+    search_distribution: SearchDistribution
+    rng: GeneratorState
+
+    def __init__(
+        self,
+        policy: str | type[ParameterPolicy],
+        env: GymEnv | str | None,
+        population_size: int = 26,
+        n_eval_episodes: int = 26,
+        kl_bound: float = 0.5,
+        ess_fraction: float = 0.5,
+        alpha: float | None = None,
+        init_std: float = 1.0,
+        ensemble_size: int = DEFAULT_ENSEMBLE_SIZE,
+        policy_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        seed: int | None = None,
+        verbose: int = 0,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        self.population_size = population_size
+        self.n_eval_episodes = n_eval_episodes
+        self.kl_bound = kl_bound
+        self.ess_fraction = ess_fraction
+        self.alpha = alpha
+        self.init_std = init_std
+        self.ensemble_size = ensemble_size
+        self._validate_hyperparameters()
+        if seed is not None:
+            check_int("seed", seed, low=0)
+        if env is not None:
+            env = maybe_make_env(env, verbose)
+            check_spaces(env.observation_space, env.action_space)
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=0.0,  # no gradient step anywhere
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            seed=seed,
+        )
+        #: iterations completed (one per update of the search distribution)
+        self._n_updates = 0
+        #: ``num_timesteps`` at the end of the last completed iteration (what a save stores)
+        self._committed_num_timesteps = 0
+        self._last_solution: TemperatureSolution | None = None
+        self._last_reward_estimate: tuple[np.ndarray, np.ndarray] | None = None
+        if _init_setup_model:
+            self._setup_model()
+
+    # --- construction -----------------------------------------------------------------------------------------------
+
+    def _validate_hyperparameters(self) -> None:
+        """Check every hyperparameter (at construction, and again at load time when kwargs override saved values)."""
+        check_int("population_size", self.population_size, low=2)
+        check_int("n_eval_episodes", self.n_eval_episodes, low=1)
+        check_real("kl_bound", self.kl_bound, low=0.0, low_inclusive=False)
+        check_real("ess_fraction", self.ess_fraction, 0.0, 1.0, low_inclusive=False)
+        if self.alpha is not None:
+            check_real("alpha", self.alpha, 0.0, 1.0)
+        check_real("init_std", self.init_std, low=0.0, low_inclusive=False)
+        check_int("ensemble_size", self.ensemble_size, low=0)
+
+    def _check_n_envs(self, env: VecEnv) -> None:
+        n_jobs = int(self.population_size) * int(self.n_eval_episodes)
+        if env.num_envs > n_jobs:
+            raise ValueError(
+                f"the VecEnv has {env.num_envs} envs but an iteration runs only population_size * n_eval_episodes = "
+                f"{n_jobs} episodes; use n_envs <= {n_jobs}"
+            )
+
+    def _setup_model(self) -> None:
+        self._validate_hyperparameters()
+        self.set_random_seed(self.seed)
+        if self.env is not None:
+            self._check_n_envs(self.env)
+        policy_kwargs = dict(self.policy_kwargs)
+        policy_kwargs.setdefault("ensemble_size", self.ensemble_size)
+        if policy_kwargs["ensemble_size"] != self.ensemble_size:
+            raise ValueError("set ensemble_size on the algorithm, not in policy_kwargs")
+        self.policy = self.policy_class(self.observation_space, self.action_space, **policy_kwargs)  # type: ignore[assignment]
+        self.policy = self.policy.to(self.device)
+        n_params = self.policy.n_params
+        #: the entropy coefficient actually used
+        self.alpha_ = 1.0 - 1.0 / n_params if self.alpha is None else float(self.alpha)
+        #: the ESS bound actually used, ``max(1, ess_fraction * J)``
+        self.ess_bound = max(1.0, float(self.ess_fraction) * self.population_size)
+        self.rng = GeneratorState(self.seed)
+        self.search_distribution = self._make_search_distribution(n_params)
+        self._draw_acting_ensemble()
+        self.rng.commit()
+
+    @abstractmethod
+    def _make_search_distribution(self, n_params: int) -> SearchDistribution:
+        """The initial search distribution over ``n_params`` parameters (the paper: ``N(0, init_std**2)``)."""
+
+    @abstractmethod
+    def _reward_estimate(self, returns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-candidate ``(r_tilde, v_tilde)``, each ``(J,)``, from the returns ``(J, K)`` (Algorithm 1, line 8)."""
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "search_distribution", "rng"], []
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        env = maybe_make_env(env, self.verbose)
+        check_spaces(env.observation_space, env.action_space)
+        env = self._wrap_env(env, self.verbose)
+        self._check_n_envs(env)
+        super().set_env(env, force_reset)
+
+    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
+        """
+        Save the model as of the last completed iteration (a save from inside an iteration, e.g. by a callback,
+        stores that state; the partial iteration is repeated on resume). See ``BaseAlgorithm.save``.
+        """
+        live_num_timesteps = self.num_timesteps
+        self.num_timesteps = self._committed_num_timesteps
+        try:
+            super().save(path, exclude=exclude, include=include)
+        finally:
+            self.num_timesteps = live_num_timesteps
+
+    # --- one iteration ----------------------------------------------------------------------------------------------
+
+    def _draw_acting_ensemble(self) -> None:
+        ensemble = self.search_distribution.sample(self.ensemble_size, self.rng.generator)
+        self.policy.set_acting_params(self.search_distribution.mean.float(), ensemble.float())
+
+    def _snapshot(self) -> dict[str, Any]:
+        return dict(
+            distribution={k: v.clone() for k, v in self.search_distribution.state_dict().items()},
+            policy={k: v.clone() for k, v in self.policy.state_dict().items()},
+            num_timesteps=self.num_timesteps,
+            n_updates=self._n_updates,
+            last=(self._last_solution, self._last_reward_estimate),
+        )
+
+    def _restore(self, snapshot: dict[str, Any]) -> None:
+        self.search_distribution.load_state_dict(snapshot["distribution"])
+        self.policy.load_state_dict(snapshot["policy"])
+        self.rng.rollback()
+        self.num_timesteps = snapshot["num_timesteps"]
+        self._n_updates = snapshot["n_updates"]
+        self._last_solution, self._last_reward_estimate = snapshot["last"]
+
+    def _run_iteration(self, callback: BaseCallback) -> bool:
+        """One iteration of Algorithm 1; returns False (with the model unchanged) if a callback stopped training."""
+        assert self.env is not None
+        snapshot = self._snapshot()
+        try:
+            completed = self._iterate(callback)
+        except BaseException:
+            self._restore(snapshot)
+            raise
+        if not completed:
+            self._restore(snapshot)
+            return False
+        self.rng.commit()
+        self._committed_num_timesteps = self.num_timesteps
+        return True
+
+    def _iterate(self, callback: BaseCallback) -> bool:
+        assert self.env is not None
+        generator = self.rng.generator
+        # Lines 2-4: sample theta_1..theta_J and keep log p(theta_j).
+        theta = self.search_distribution.sample(self.population_size, generator)
+        log_prob = self.search_distribution.log_prob(theta).numpy()
+        env_seed = int(th.randint(0, ENV_SEED_HIGH, (1,), generator=generator))
+
+        # Lines 5-7: K episodes per candidate (raw returns).
+        callback.on_rollout_start()
+        candidates = theta.to(device=self.device, dtype=th.float32)
+        result = evaluate_population(self, self.env, candidates, self.n_eval_episodes, callback, env_seed)
+        if result is None:
+            return False
+        callback.on_rollout_end()
+
+        # Line 8: mean-reward posterior per candidate (eqs. 7, 8).
+        r_tilde, v_tilde = self._reward_estimate(result.returns)
+        # Lines 10-12: c2, beta, c1 and the weights (eqs. 10-14).
+        solution = solve_temperature(r_tilde, v_tilde, log_prob, self.alpha_, self.kl_bound, self.ess_bound)
+        # Line 13: update p(theta) with w = J * w_tilde (eq. 6), then draw the acting ensemble.
+        self.search_distribution.update(theta.numpy(), self.population_size * solution.weights)
+        self._draw_acting_ensemble()
+
+        self._n_updates += 1
+        self._last_solution = solution
+        self._last_reward_estimate = (r_tilde, v_tilde)
+        return True
+
+    # --- the SB3 training loop --------------------------------------------------------------------------------------
+
+    def learn(
+        self: SelfParameterExplorationAlgorithm,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "ParameterExploration",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfParameterExplorationAlgorithm:
+        """
+        Train for at least ``total_timesteps`` environment steps: whole iterations of ``J * K`` episodes each, so the
+        last iteration may run past the budget (as SB3's on-policy algorithms run whole rollouts).
+
+        :param total_timesteps: environment steps to train for
+        :param callback: callback(s) called at every VecEnv step
+        :param log_interval: log every ``log_interval`` iterations (``None``: never)
+        :param tb_log_name: name of the TensorBoard run
+        :param reset_num_timesteps: whether to reset the timestep counter (``False`` continues a previous run)
+        :param progress_bar: show a progress bar (tqdm and rich)
+        :return: the trained model
+        """
+        if log_interval is not None:
+            check_int("log_interval", log_interval, low=1)
+        check_int("total_timesteps", total_timesteps, low=0)
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        if reset_num_timesteps:
+            self._committed_num_timesteps = self.num_timesteps
+        callback.on_training_start(locals(), globals())
+        assert self.env is not None
+
+        while self.num_timesteps < total_timesteps:
+            if not self._run_iteration(callback):
+                break
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+            if log_interval is not None and self._n_updates % log_interval == 0:
+                self.dump_logs()
+
+        callback.on_training_end()
+        return self
+
+    def dump_logs(self) -> None:
+        """Write the statistics of the last iteration to the logger."""
+        time_elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
+        fps = int((self.num_timesteps - self._num_timesteps_at_start) / time_elapsed)
+        if self.ep_info_buffer is not None and len(self.ep_info_buffer) > 0:
+            self.logger.record("rollout/ep_rew_mean", safe_mean([ep_info["r"] for ep_info in self.ep_info_buffer]))
+            self.logger.record("rollout/ep_len_mean", safe_mean([ep_info["l"] for ep_info in self.ep_info_buffer]))
+        self.logger.record("time/fps", fps)
+        self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.record("train/iterations", self._n_updates)
+        self.logger.record("train/entropy_per_param", self.search_distribution.entropy_per_param())
+        solution, estimate = self._last_solution, self._last_reward_estimate
+        if solution is not None and estimate is not None:
+            self.logger.record("train/beta", solution.beta)
+            self.logger.record("train/c1", solution.c1)
+            self.logger.record("train/kl", solution.kl)
+            self.logger.record("train/ess", solution.ess)
+            self.logger.record("train/solve_status", solution.status, exclude="tensorboard")
+            self.logger.record("train/reward_mean", float(np.mean(estimate[0])))
+            self.logger.record("train/reward_var_mean", float(np.mean(estimate[1])))
+        histograms = ("stdout", "log", "json", "csv")
+        self.logger.record("train/param_mean", self.search_distribution.mean.float(), exclude=histograms)
+        self.logger.record("train/param_log_scale", self.search_distribution.log_scale().float(), exclude=histograms)
+        self.logger.dump(step=self.num_timesteps)

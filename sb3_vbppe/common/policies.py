@@ -1,0 +1,216 @@
+"""
+The deterministic MLP policy ``u = pi(x, theta)`` whose flat weight vector ``theta`` is searched over.
+
+The network is an SB3-style MLP (``net_arch``, ``activation_fn``); ``theta`` is laid out exactly as
+``torch.nn.utils.parameters_to_vector`` lays out the parameters of the equivalent ``nn.Sequential`` (per layer: the
+``(out, in)`` weight row-major, then the bias), so :meth:`ParameterPolicy.make_network` can export any ``theta`` as a
+plain torch module.
+
+The policy holds no trainable parameters, only buffers: the **acting ensemble** (``M = ensemble_size`` parameter vectors
+drawn from the search distribution after each update) and the search distribution's **location**. It acts with the
+ensemble average ``u*(x) = (1/M) sum_m pi(x, theta_m)``, the Monte Carlo estimate of the paper's
+``u* = E_p(theta)[pi(x, theta)]`` (section II.A), or with ``pi(x, E[theta])`` when ``ensemble_size=0``.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_flattened_obs_dim, is_image_space
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from stable_baselines3.common.type_aliases import PyTorchObs
+from torch import nn
+
+from sb3_vbppe.common.validation import check_int
+
+#: The paper's network (section IV): two hidden layers of 40 units with tanh.
+DEFAULT_NET_ARCH = (40, 40)
+#: Default number of sampled parameter vectors averaged when acting (the Monte Carlo size of ``u*``).
+DEFAULT_ENSEMBLE_SIZE = 32
+
+
+def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
+    """
+    Reject spaces the parameter-space algorithms do not support, with a clear error (at construction).
+
+    Supported: ``Box`` actions with finite bounds (outputs squashed to the bounds) and ``Discrete`` actions (argmax);
+    any non-image observation space that SB3's ``FlattenExtractor`` flattens (``Box``, ``Discrete``, ``MultiDiscrete``,
+    ``MultiBinary``).
+    """
+    if isinstance(action_space, spaces.Box):
+        if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
+            raise ValueError(f"Box action spaces must have finite bounds (outputs are squashed to them), got {action_space}")
+    elif not isinstance(action_space, spaces.Discrete):
+        raise ValueError(f"action space must be gymnasium.spaces.Box or Discrete, got {action_space}")
+    if isinstance(observation_space, (spaces.Dict, spaces.Tuple)):
+        raise ValueError(f"Dict and Tuple observation spaces are not supported by MlpPolicy, got {observation_space}")
+    if is_image_space(observation_space, check_channels=False):
+        raise ValueError(
+            f"image observations are not supported by MlpPolicy (a flat MLP over pixels), got {observation_space}"
+        )
+
+
+class ParameterPolicy(BasePolicy):
+    """
+    Deterministic MLP policy evaluated for many parameter vectors at once.
+
+    :param observation_space: observation space
+    :param action_space: ``Box`` (finite bounds) or ``Discrete``
+    :param net_arch: hidden layer sizes (default: the paper's ``[40, 40]``)
+    :param activation_fn: activation between layers (default: the paper's ``nn.Tanh``)
+    :param ensemble_size: number ``M`` of parameter vectors averaged by :meth:`predict`; 0 acts with the mean parameters
+    :param normalize_images: passed to SB3's preprocessing (images are rejected anyway)
+    """
+
+    features_extractor: FlattenExtractor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.Tanh,
+        ensemble_size: int = DEFAULT_ENSEMBLE_SIZE,
+        normalize_images: bool = True,
+    ) -> None:
+        check_spaces(observation_space, action_space)
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class=FlattenExtractor,
+            normalize_images=normalize_images,
+            squash_output=isinstance(action_space, spaces.Box),
+        )
+        net_arch = list(DEFAULT_NET_ARCH) if net_arch is None else list(net_arch)
+        for i, width in enumerate(net_arch):
+            check_int(f"net_arch[{i}]", width, low=1)
+        if not (isinstance(activation_fn, type) and issubclass(activation_fn, nn.Module)):
+            raise TypeError(f"activation_fn must be an nn.Module class such as th.nn.Tanh, got {activation_fn!r}")
+        self.net_arch = net_arch
+        self.activation_fn = activation_fn
+        self.ensemble_size = check_int("ensemble_size", ensemble_size, low=0)
+        self.features_extractor = FlattenExtractor(observation_space)
+        self.obs_dim = get_flattened_obs_dim(observation_space)
+        if isinstance(action_space, spaces.Box):
+            self.action_dim = int(np.prod(action_space.shape))
+        else:
+            assert isinstance(action_space, spaces.Discrete)
+            self.action_dim = int(action_space.n)
+        self.activation = activation_fn()
+        #: ``(in, out)`` of each linear layer, input to output
+        widths = [self.obs_dim, *net_arch, self.action_dim]
+        self.layer_sizes: list[tuple[int, int]] = list(itertools.pairwise(widths))
+        #: number of policy parameters ``D``
+        self.n_params = sum(n_in * n_out + n_out for n_in, n_out in self.layer_sizes)
+        self.ensemble: th.Tensor
+        self.mean_params: th.Tensor
+        self.register_buffer("ensemble", th.zeros(self.ensemble_size, self.n_params))
+        self.register_buffer("mean_params", th.zeros(self.n_params))
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(net_arch=self.net_arch, activation_fn=self.activation_fn, ensemble_size=self.ensemble_size)
+        return data
+
+    @property
+    def device(self) -> th.device:
+        """The device of the buffers (this policy has no ``nn.Parameter``)."""
+        return self.mean_params.device
+
+    # --- the network ------------------------------------------------------------------------------------------------
+
+    def forward_batched(self, params: th.Tensor, features: th.Tensor) -> th.Tensor:
+        """
+        Evaluate ``G`` parameter vectors on ``G`` groups of ``N`` inputs in one pass of batched matrix products.
+
+        :param params: parameter vectors, shape ``(G, D)``
+        :param features: flat observations, shape ``(G, N, obs_dim)`` (use ``expand`` to share one batch)
+        :return: outputs ``(G, N, action_dim)``: tanh-squashed actions in ``[-1, 1]`` for ``Box``, logits for ``Discrete``
+        """
+        hidden = features
+        offset = 0
+        last = len(self.layer_sizes) - 1
+        for i, (n_in, n_out) in enumerate(self.layer_sizes):
+            weight = params[:, offset : offset + n_out * n_in].view(-1, n_out, n_in)
+            offset += n_out * n_in
+            bias = params[:, offset : offset + n_out].unsqueeze(1)
+            offset += n_out
+            hidden = th.baddbmm(bias, hidden, weight.transpose(1, 2))
+            if i < last:
+                hidden = self.activation(hidden)
+        return th.tanh(hidden) if self.squash_output else hidden
+
+    def make_network(self, theta: th.Tensor | np.ndarray | None = None) -> nn.Sequential:
+        """
+        The equivalent plain ``nn.Sequential`` (``Linear`` layers, activations, a final ``Tanh`` for ``Box``) loaded
+        with ``theta`` (default: the mean parameters). It takes flat observations and returns squashed actions/logits.
+        """
+        layers: list[nn.Module] = []
+        for i, (n_in, n_out) in enumerate(self.layer_sizes):
+            layers.append(nn.Linear(n_in, n_out))
+            if i < len(self.layer_sizes) - 1:
+                layers.append(self.activation_fn())
+        if self.squash_output:
+            layers.append(nn.Tanh())
+        network = nn.Sequential(*layers)
+        vector = self.mean_params if theta is None else th.as_tensor(theta, dtype=th.float32)
+        nn.utils.vector_to_parameters(vector.detach().cpu().float(), network.parameters())
+        return network.to(self.device)
+
+    def obs_to_features(self, observation: np.ndarray) -> th.Tensor:
+        """Batched raw observations (numpy) to flat float features ``(n, obs_dim)`` on the policy's device."""
+        obs = th.as_tensor(observation, device=self.device)
+        return self.extract_features(obs, self.features_extractor).float()
+
+    def to_env_actions(self, outputs: th.Tensor) -> np.ndarray:
+        """
+        Network outputs ``(n, action_dim)`` to actions a VecEnv accepts: unscaled to the ``Box`` bounds, or the argmax.
+        """
+        if isinstance(self.action_space, spaces.Box):
+            scaled = outputs.cpu().numpy().reshape((-1, *self.action_space.shape))
+            return self.unscale_action(scaled).astype(self.action_space.dtype, copy=False)
+        return outputs.argmax(dim=-1).cpu().numpy()
+
+    # --- acting -----------------------------------------------------------------------------------------------------
+
+    def set_acting_params(self, mean: th.Tensor, ensemble: th.Tensor) -> None:
+        """Store the search distribution's location ``(D,)`` and the acting ensemble ``(M, D)`` (cast to float32)."""
+        if ensemble.shape != self.ensemble.shape or mean.shape != self.mean_params.shape:
+            raise ValueError(
+                f"expected mean {tuple(self.mean_params.shape)} and ensemble {tuple(self.ensemble.shape)}, "
+                f"got {tuple(mean.shape)} and {tuple(ensemble.shape)}"
+            )
+        self.mean_params.copy_(mean)
+        self.ensemble.copy_(ensemble)
+
+    def _acting_params(self) -> th.Tensor:
+        return self.ensemble if self.ensemble_size > 0 else self.mean_params.unsqueeze(0)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        """
+        Ensemble action for a batch of observations. The policy is deterministic: ``deterministic`` is ignored (as in
+        SB3's TD3 and sb3-contrib's ARS); exploration happens in parameter space, during training only.
+
+        ``Box``: the mean of the members' squashed actions (then unscaled to the bounds by :meth:`predict`), which equals
+        the mean of their actions in env units. ``Discrete``: the members' majority vote (ties to the lowest action).
+        """
+        del deterministic
+        features = self.extract_features(observation, self.features_extractor).float()
+        params = self._acting_params()
+        outputs = self.forward_batched(params, features.unsqueeze(0).expand(params.shape[0], -1, -1))
+        if self.squash_output:
+            return outputs.mean(dim=0)
+        votes = nn.functional.one_hot(outputs.argmax(dim=-1), self.action_dim).sum(dim=0)
+        return votes.argmax(dim=-1)
+
+    def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        return self._predict(obs, deterministic)
+
+
+#: SB3's name for the only policy these algorithms use.
+MlpPolicy = ParameterPolicy

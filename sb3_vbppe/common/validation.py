@@ -1,0 +1,54 @@
+"""Argument checks shared by the mathematics and the algorithms: early, clear errors naming the argument."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def check_real(
+    name: str,
+    value: object,
+    low: float | None = None,
+    high: float | None = None,
+    low_inclusive: bool = True,
+    high_inclusive: bool = True,
+) -> float:
+    """
+    Check that ``value`` is a finite real number (not a bool) inside the given range, and return it as a float.
+
+    :raises TypeError: if it is not a real number
+    :raises ValueError: if it is not finite or out of range; the message names ``name`` and the allowed range
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
+    result = float(value)
+    if not math.isfinite(result):
+        raise ValueError(f"{name} must be finite, got {result}")
+    too_low = low is not None and (result < low if low_inclusive else result <= low)
+    too_high = high is not None and (result > high if high_inclusive else result >= high)
+    if too_low or too_high:
+        left = "-inf" if low is None else f"{low:g}"
+        right = "inf" if high is None else f"{high:g}"
+        interval = ("[" if low_inclusive and low is not None else "(") + f"{left}, {right}"
+        interval += "]" if high_inclusive and high is not None else ")"
+        raise ValueError(f"{name} must be in {interval}, got {result}")
+    return result
+
+
+def check_int(name: str, value: object, low: int | None = None, high: int | None = None) -> int:
+    """
+    Check that ``value`` is an integer (not a bool) in ``[low, high]`` and return it as an int.
+
+    :raises TypeError: if it is not an integer
+    :raises ValueError: if it is out of range; the message names ``name`` and the allowed range
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
+    result = int(value)
+    if (low is not None and result < low) or (high is not None and result > high):
+        left = "-inf" if low is None else str(low)
+        right = "inf" if high is None else str(high)
+        raise ValueError(f"{name} must be an integer in [{left}, {right}], got {result}")
+    return result

@@ -1,0 +1,4 @@
+from sb3_vbppe.common.policies import MlpPolicy
+from sb3_vbppe.ephe_rw.ephe_rw import EPHERW
+
+__all__ = ["EPHERW", "MlpPolicy"]

@@ -1,0 +1,151 @@
+"""VBPPE: Variational Bayesian Parameter-Based Policy Exploration (Hosino, IJCNN 2020)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+
+from sb3_vbppe.common.base import ParameterExplorationAlgorithm
+from sb3_vbppe.common.distributions import DiagonalStudentT, SearchDistribution
+from sb3_vbppe.common.normal_gamma import EQ6_SCALES, Eq6Scale, NormalGammaPrior, mean_reward_posterior
+from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, MlpPolicy, ParameterPolicy
+
+SelfVBPPE = TypeVar("SelfVBPPE", bound="VBPPE")
+
+
+class VBPPE(ParameterExplorationAlgorithm):
+    """
+    Variational Bayesian Parameter-Based Policy Exploration.
+
+    Paper: T. Hosino, "Variational Bayesian Parameter-Based Policy Exploration", IJCNN 2020. The reading of the paper
+    (its typos, gaps and the one deviation from the printed eq. 6) is the project's ``ALGORITHM.md``.
+
+    Each iteration samples ``J`` weight vectors from a diagonal Student-t, scores each by the Normal-Gamma posterior
+    mean and variance of its mean return over ``K`` episodes (eqs. 7, 8), weights them by the KL- and ESS-constrained
+    temperature solve (eqs. 10-14) and refits the Student-t by a weighted Normal-Gamma posterior (eq. 6) with the prior
+    applied afresh. The first distribution is ``N(0, init_std**2)``.
+
+    :param policy: the policy (``"MlpPolicy"``)
+    :param env: the environment to learn from (Gym env, VecEnv with ``n_envs <= J * K``, or env id)
+    :param population_size: ``J``, candidates per iteration (the paper: 26)
+    :param n_eval_episodes: ``K``, episodes per candidate; needs ``prior.alpha0 + K/2 > 1`` (``K >= 4`` with the
+        paper's prior) for a finite variance of the mean (the paper: 26)
+    :param kl_bound: ``delta_KL``, bound on ``c1`` (the paper: 0.5)
+    :param ess_fraction: ESS bound as a fraction of ``J`` (the paper: 0.5)
+    :param alpha: entropy coefficient in ``[0, 1]``; ``None``: ``1 - 1/D`` (the paper)
+    :param prior: Normal-Gamma prior, shared by the reward posterior (eqs. 7, 8) and the parameter update (eq. 6); a
+        :class:`~sb3_vbppe.common.normal_gamma.NormalGammaPrior` or a dict of its fields (default: the paper's)
+    :param eq6_scale: scale reading of eq. (6): ``"results"`` (default, ``beta_J / alpha_J``, reproduces the paper's
+        results) or ``"printed"`` (``beta_J (kappa_J + 1) / (alpha_J kappa_J)`` as printed)
+    :param init_std: standard deviation of the initial Gaussian (the paper: 1)
+    :param ensemble_size: ``M``, parameter vectors averaged when acting (``u*``); 0: act with the mean parameters
+    :param policy_kwargs: ``net_arch`` (default ``[40, 40]``) and ``activation_fn`` (default ``th.nn.Tanh``)
+    :param stats_window_size: window of the episode statistics in the logs
+    :param tensorboard_log: TensorBoard log folder
+    :param seed: seed for the algorithm's generator and the global RNGs
+    :param verbose: 0 silent, 1 training information, 2 debug
+    :param device: device of the policy
+    :param _init_setup_model: whether to build the model at construction
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    search_distribution: DiagonalStudentT
+
+    def __init__(
+        self,
+        policy: str | type[ParameterPolicy],
+        env: GymEnv | str | None,
+        population_size: int = 26,
+        n_eval_episodes: int = 26,
+        kl_bound: float = 0.5,
+        ess_fraction: float = 0.5,
+        alpha: float | None = None,
+        prior: NormalGammaPrior | dict[str, float] | None = None,
+        eq6_scale: Eq6Scale = "results",
+        init_std: float = 1.0,
+        ensemble_size: int = DEFAULT_ENSEMBLE_SIZE,
+        policy_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        seed: int | None = None,
+        verbose: int = 0,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        self.prior = prior
+        self.eq6_scale = eq6_scale
+        super().__init__(
+            policy,
+            env,
+            population_size=population_size,
+            n_eval_episodes=n_eval_episodes,
+            kl_bound=kl_bound,
+            ess_fraction=ess_fraction,
+            alpha=alpha,
+            init_std=init_std,
+            ensemble_size=ensemble_size,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            seed=seed,
+            verbose=verbose,
+            device=device,
+            _init_setup_model=_init_setup_model,
+        )
+
+    def _validate_hyperparameters(self) -> None:
+        super()._validate_hyperparameters()
+        if self.prior is None:
+            self.prior = NormalGammaPrior()
+        elif isinstance(self.prior, dict):
+            names = {field.name for field in dataclasses.fields(NormalGammaPrior)}
+            unknown = set(self.prior) - names
+            if unknown:
+                raise ValueError(f"prior has unknown fields {sorted(unknown)}; allowed: {sorted(names)}")
+            self.prior = NormalGammaPrior(**self.prior)
+        elif not isinstance(self.prior, NormalGammaPrior):
+            raise TypeError(f"prior must be a NormalGammaPrior, a dict of its fields or None, got {type(self.prior).__name__}")
+        if self.eq6_scale not in EQ6_SCALES:
+            raise ValueError(f"eq6_scale must be one of {EQ6_SCALES}, got {self.eq6_scale!r}")
+        alpha_k = self.prior.alpha0 + 0.5 * self.n_eval_episodes
+        if alpha_k <= 1.0:
+            raise ValueError(
+                f"n_eval_episodes={self.n_eval_episodes} is too small for the prior: alpha0 + K/2 = {alpha_k} must be > 1 "
+                f"(eq. 8); use n_eval_episodes >= {math.floor(2.0 * (1.0 - self.prior.alpha0)) + 1}"
+            )
+        if self.prior.alpha0 + 0.5 * self.population_size <= 0.0:
+            raise ValueError(f"population_size={self.population_size} is too small for the prior: alpha0 + J/2 must be > 0")
+
+    def _make_search_distribution(self, n_params: int) -> SearchDistribution:
+        assert isinstance(self.prior, NormalGammaPrior)
+        return DiagonalStudentT(
+            math.inf, np.zeros(n_params), np.full(n_params, float(self.init_std)), prior=self.prior, eq6_scale=self.eq6_scale
+        )
+
+    def _reward_estimate(self, returns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        assert isinstance(self.prior, NormalGammaPrior)
+        return mean_reward_posterior(returns, self.prior)
+
+    def learn(
+        self: SelfVBPPE,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "VBPPE",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfVBPPE:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
