@@ -150,6 +150,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self._committed_num_timesteps = 0
         self._last_solution: TemperatureSolution | None = None
         self._last_reward_estimate: tuple[np.ndarray, np.ndarray] | None = None
+        #: raw episode returns ``(J, K)`` of the last completed iteration
+        self._last_returns: np.ndarray | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -207,10 +209,15 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         return ["policy", "search_distribution", "rng"], []
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """
+        Set the training env. Unlike SB3's on-policy algorithms, the number of envs may change (nothing in the model
+        depends on it), within ``1 <= n_envs <= J * K``.
+        """
         env = maybe_make_env(env, self.verbose)
         check_spaces(env.observation_space, env.action_space)
         env = self._wrap_env(env, self.verbose)
         self._check_n_envs(env)
+        self.n_envs = env.num_envs
         super().set_env(env, force_reset)
 
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
@@ -237,7 +244,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             policy={k: v.clone() for k, v in self.policy.state_dict().items()},
             num_timesteps=self.num_timesteps,
             n_updates=self._n_updates,
-            last=(self._last_solution, self._last_reward_estimate),
+            last=(self._last_solution, self._last_reward_estimate, self._last_returns),
         )
 
     def _restore(self, snapshot: dict[str, Any]) -> None:
@@ -246,7 +253,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.rng.rollback()
         self.num_timesteps = snapshot["num_timesteps"]
         self._n_updates = snapshot["n_updates"]
-        self._last_solution, self._last_reward_estimate = snapshot["last"]
+        self._last_solution, self._last_reward_estimate, self._last_returns = snapshot["last"]
 
     def _run_iteration(self, callback: BaseCallback) -> bool:
         """One iteration of Algorithm 1; returns False (with the model unchanged) if a callback stopped training."""
@@ -291,6 +298,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self._n_updates += 1
         self._last_solution = solution
         self._last_reward_estimate = (r_tilde, v_tilde)
+        self._last_returns = result.returns
         return True
 
     # --- the SB3 training loop --------------------------------------------------------------------------------------

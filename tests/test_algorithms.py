@@ -1,0 +1,415 @@
+"""The SB3 contract of VBPPE and EPHERW, in the manner of SB3's own test-suite."""
+
+import csv
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import (
+    CallbackList,
+    CheckpointCallback,
+    ConvertCallback,
+    EvalCallback,
+    EveryNTimesteps,
+    StopTrainingOnMaxEpisodes,
+    StopTrainingOnRewardThreshold,
+)
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+from sb3_vbppe import EPHERW, VBPPE, MlpPolicy
+
+ALGOS = [VBPPE, EPHERW]
+SMALL = dict(population_size=4, n_eval_episodes=4, ensemble_size=3, policy_kwargs=dict(net_arch=[8]))
+PENDULUM_ITER_STEPS = 4 * 4 * 200  # J * K * episode length
+
+
+def make(algo, env="Pendulum-v1", **kwargs):
+    params = dict(SMALL, seed=0)
+    params.update(kwargs)
+    return algo("MlpPolicy", env, **params)
+
+
+def distribution_state(model):
+    return {k: v.clone() for k, v in model.search_distribution.state_dict().items()}
+
+
+def assert_same_state(a, b):
+    for key in ("search_distribution", "policy", "rng"):
+        sa, sb = a.get_parameters()[key], b.get_parameters()[key]
+        assert sa.keys() == sb.keys()
+        for name in sa:
+            assert th.equal(sa[name], sb[name]), f"{key}.{name} differs"
+    assert a.num_timesteps == b.num_timesteps
+    assert a._n_updates == b._n_updates
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "CartPole-v1"])
+@pytest.mark.parametrize("n_envs", [1, 3, 16])
+def test_learn(algo, env_id, n_envs):
+    env = make_vec_env(env_id, n_envs=n_envs, seed=0)
+    model = make(algo, env)
+    model.learn(1, log_interval=None)
+    assert model._n_updates == 1
+    assert model._last_returns is not None and model._last_returns.shape == (4, 4)
+    assert np.all(model._last_returns != 0.0)
+    assert np.isfinite(model.search_distribution.entropy_per_param())
+    obs = env.reset()
+    action, _ = model.predict(obs, deterministic=True)
+    assert action.shape == (n_envs, *env.action_space.shape)
+    assert env.action_space.contains(action[0])
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_num_timesteps_and_episodes_match_monitor(algo):
+    """n_envs divides J*K and episodes have a fixed length: no idle-slot waste, every episode counted once."""
+    env = make_vec_env("Pendulum-v1", n_envs=8, seed=0)
+    model = make(algo, env)
+    model.learn(2 * PENDULUM_ITER_STEPS, log_interval=None)
+    assert model.num_timesteps == 2 * PENDULUM_ITER_STEPS
+    episodes = [info for info in model.ep_info_buffer]
+    assert len(episodes) == 2 * 16
+    assert all(ep["l"] == 200 for ep in episodes)
+    # The returns used for fitness are the Monitor's episode returns of the last iteration.
+    last = sorted(ep["r"] for ep in episodes[16:])
+    np.testing.assert_allclose(sorted(model._last_returns.ravel()), last, rtol=1e-5)
+
+
+def test_variable_length_episodes_use_monitor_returns():
+    env = make_vec_env("CartPole-v1", n_envs=3, seed=1)
+    model = make(EPHERW, env, stats_window_size=10_000)
+    model.learn(1, log_interval=None)
+    recorded = [ep["r"] for ep in model.ep_info_buffer]
+    used = model._last_returns.ravel()
+    # Every used return is one of the Monitor's episodes (idle slots may finish extra episodes, which are not used).
+    for value in used:
+        assert np.any(np.isclose(recorded, value))
+    assert len(recorded) >= 16
+    assert model.num_timesteps % 3 == 0
+
+
+def test_vec_normalize_fitness_uses_raw_rewards():
+    env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=16, seed=0), norm_reward=True, norm_obs=True)
+    model = make(EPHERW, env)
+    model.learn(1, log_interval=None)
+    monitor_returns = [ep["r"] for ep in model.ep_info_buffer]
+    assert np.mean(model._reward_estimate(model._last_returns)[0]) == pytest.approx(np.mean(monitor_returns), rel=1e-5)
+    assert np.mean(monitor_returns) < -100  # raw Pendulum returns, not normalised ones
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_save_load_predict_and_continue(algo, tmp_path):
+    env = make_vec_env("Pendulum-v1", n_envs=4, seed=0)
+    model = make(algo, env)
+    model.learn(PENDULUM_ITER_STEPS, log_interval=None)
+    obs = env.reset()
+    action, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "model.zip")
+
+    loaded = algo.load(tmp_path / "model.zip")  # no env: predict only
+    assert_same_state(model, loaded)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], action)
+
+    loaded = algo.load(tmp_path / "model.zip", env=env)
+    loaded.learn(PENDULUM_ITER_STEPS, reset_num_timesteps=False, log_interval=None)
+    assert loaded._n_updates == 2 and loaded.num_timesteps == 2 * PENDULUM_ITER_STEPS
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_exact_resume(algo, tmp_path):
+    """Saved and reloaded mid-way, a run continues exactly as the uninterrupted run would."""
+    straight = make(algo, make_vec_env("Pendulum-v1", n_envs=4, seed=0))
+    straight.learn(3 * PENDULUM_ITER_STEPS, log_interval=None)
+
+    first = make(algo, make_vec_env("Pendulum-v1", n_envs=4, seed=0))
+    first.learn(PENDULUM_ITER_STEPS, log_interval=None)
+    first.save(tmp_path / "half.zip")
+    # A different env seed does not matter: the env is reseeded from the model's generator at each iteration.
+    resumed = algo.load(tmp_path / "half.zip", env=make_vec_env("Pendulum-v1", n_envs=4, seed=123))
+    resumed.learn(2 * PENDULUM_ITER_STEPS, reset_num_timesteps=False, log_interval=None)
+    assert_same_state(straight, resumed)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_checkpoint_mid_iteration_resumes_exactly(algo, tmp_path):
+    straight = make(algo, make_vec_env("Pendulum-v1", n_envs=4, seed=0))
+    straight.learn(3 * PENDULUM_ITER_STEPS, log_interval=None)
+
+    model = make(algo, make_vec_env("Pendulum-v1", n_envs=4, seed=0))
+    # 1000 VecEnv steps = 4000 transitions: inside iteration 2 (iterations are 3200 transitions long)
+    checkpoint = CheckpointCallback(save_freq=1000, save_path=str(tmp_path), name_prefix="ckpt")
+    model.learn(3 * PENDULUM_ITER_STEPS, callback=checkpoint, log_interval=None)
+    assert_same_state(straight, model)
+
+    resumed = algo.load(tmp_path / "ckpt_4000_steps.zip", env=make_vec_env("Pendulum-v1", n_envs=4, seed=0))
+    assert resumed._n_updates == 1 and resumed.num_timesteps == PENDULUM_ITER_STEPS
+    resumed.learn(2 * PENDULUM_ITER_STEPS, reset_num_timesteps=False, log_interval=None)
+    assert_same_state(straight, resumed)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_seeding(algo):
+    a = make(algo, seed=3).learn(PENDULUM_ITER_STEPS, log_interval=None)
+    b = make(algo, seed=3).learn(PENDULUM_ITER_STEPS, log_interval=None)
+    c = make(algo, seed=4).learn(PENDULUM_ITER_STEPS, log_interval=None)
+    assert th.equal(a.search_distribution.mean, b.search_distribution.mean)
+    assert not th.equal(a.search_distribution.mean, c.search_distribution.mean)
+
+
+@pytest.mark.parametrize("stop_value", [False, np.bool_(False), th.tensor(False)])
+@pytest.mark.parametrize("algo", ALGOS)
+def test_callback_stops_at_first_step(algo, stop_value):
+    calls = []
+
+    def stop(_locals, _globals):
+        calls.append(1)
+        return stop_value
+
+    model = make(algo)
+    before = distribution_state(model)
+    model.learn(10 * PENDULUM_ITER_STEPS, callback=stop, log_interval=None)
+    assert len(calls) == 1
+    assert model._n_updates == 0 and model.num_timesteps == 0
+    for name, value in distribution_state(model).items():
+        assert th.equal(value, before[name])
+
+
+def test_callback_locals_and_class_callbacks(tmp_path):
+    model = make(VBPPE, make_vec_env("Pendulum-v1", n_envs=2, seed=0))
+    seen = {}
+
+    def spy(_locals, _globals):
+        for key in ("new_obs", "rewards", "dones", "infos"):
+            seen[key] = key in _locals
+        return True
+
+    stop = StopTrainingOnMaxEpisodes(max_episodes=3)
+    every = EveryNTimesteps(n_steps=500, callback=CheckpointCallback(save_freq=1, save_path=str(tmp_path)))
+    model.learn(10 * PENDULUM_ITER_STEPS, callback=CallbackList([ConvertCallback(spy), stop, every]), log_interval=None)
+    assert all(seen.values()) and len(seen) == 4
+    assert stop.n_episodes == 3 * 2
+    assert model._n_updates == 0  # stopped during the first iteration: the model is left as it was
+    assert len(list(tmp_path.glob("*.zip"))) >= 1
+
+
+def test_eval_callback_timesteps_and_threshold(tmp_path):
+    eval_env = make_vec_env("Pendulum-v1", n_envs=1, seed=5)
+    threshold = StopTrainingOnRewardThreshold(reward_threshold=1e9)  # never reached
+    eval_callback = EvalCallback(
+        eval_env, n_eval_episodes=1, eval_freq=400, callback_on_new_best=threshold, log_path=str(tmp_path)
+    )
+    model = make(EPHERW, make_vec_env("Pendulum-v1", n_envs=4, seed=0))
+    model.learn(PENDULUM_ITER_STEPS, callback=eval_callback, log_interval=None)
+    # eval_freq counts VecEnv steps: 800 steps / 400 = 2 evaluations at 1600 and 3200 transitions
+    assert list(eval_callback.evaluations_timesteps) == [1600, 3200]
+    assert eval_callback.best_mean_reward < 0
+    assert list(np.load(tmp_path / "evaluations.npz")["timesteps"]) == [1600, 3200]
+
+    # A reachable threshold stops training after the first evaluation, inside the first iteration.
+    stop_now = EvalCallback(
+        eval_env, n_eval_episodes=1, eval_freq=400, callback_on_new_best=StopTrainingOnRewardThreshold(reward_threshold=-1e9)
+    )
+    model.learn(10 * PENDULUM_ITER_STEPS, callback=stop_now, log_interval=None)
+    assert stop_now.n_calls == 400 and model._n_updates == 1
+
+
+def test_logger_keys_and_constraints(tmp_path):
+    model = make(VBPPE, make_vec_env("Pendulum-v1", n_envs=4, seed=0), alpha=1.0)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(3 * PENDULUM_ITER_STEPS)
+    with open(tmp_path / "progress.csv") as file:
+        rows = list(csv.DictReader(file))
+    assert len(rows) == 3
+    expected = {
+        "rollout/ep_rew_mean",
+        "rollout/ep_len_mean",
+        "train/iterations",
+        "train/beta",
+        "train/c1",
+        "train/kl",
+        "train/ess",
+        "train/entropy_per_param",
+        "train/reward_mean",
+        "train/reward_var_mean",
+        "time/fps",
+        "time/total_timesteps",
+    }
+    assert expected <= set(rows[0])
+    for row in rows:
+        # alpha = 1: KL(w || U) <= c1 <= kl_bound by the first-order condition
+        assert float(row["train/kl"]) <= 0.5 + 1e-9
+        assert float(row["train/c1"]) <= 0.5
+        if row["train/solve_status"] in ("kl", "ess"):
+            assert float(row["train/ess"]) >= 0.5 * 4
+    assert [int(r["train/iterations"]) for r in rows] == [1, 2, 3]
+
+
+def test_tensorboard_run_naming(tmp_path):
+    model = make(VBPPE, tensorboard_log=str(tmp_path))
+    model.learn(PENDULUM_ITER_STEPS)
+    model.learn(PENDULUM_ITER_STEPS, reset_num_timesteps=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["VBPPE_1"]
+    model.learn(PENDULUM_ITER_STEPS)
+    EPHERW("MlpPolicy", "Pendulum-v1", **SMALL, tensorboard_log=str(tmp_path)).learn(PENDULUM_ITER_STEPS)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["EPHERW_1", "VBPPE_1", "VBPPE_2"]
+    assert any("events.out.tfevents" in f.name for f in (tmp_path / "VBPPE_1").iterdir())
+
+
+def test_progress_bar():
+    make(EPHERW).learn(PENDULUM_ITER_STEPS, progress_bar=True, log_interval=None)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_predict_single_and_batched_and_evaluate(algo):
+    model = make(algo)
+    env = gym.make("Pendulum-v1")
+    obs, _ = env.reset(seed=0)
+    single, _ = model.predict(obs, deterministic=True)
+    assert single.shape == (1,)
+    batch, _ = model.predict(np.stack([obs, obs]), deterministic=True)
+    np.testing.assert_allclose(batch[0], single, rtol=1e-6)
+    mean_a, _ = evaluate_policy(model, model.get_env(), n_eval_episodes=2)
+    mean_b, _ = evaluate_policy(model.policy, model.get_env(), n_eval_episodes=2)
+    assert np.isfinite(mean_a) and np.isfinite(mean_b)
+
+
+def test_ensemble_action_is_mean_of_member_networks():
+    model = make(VBPPE, ensemble_size=5)
+    policy = model.policy
+    obs = np.random.default_rng(0).normal(size=(7, 3)).astype(np.float32)
+    with th.no_grad():
+        member_actions = [policy.make_network(theta)(th.as_tensor(obs)).numpy() for theta in policy.ensemble]
+    expected = policy.unscale_action(np.mean(member_actions, axis=0))
+    np.testing.assert_allclose(model.predict(obs, deterministic=True)[0], expected, rtol=1e-5, atol=1e-6)
+
+    mean_model = make(VBPPE, ensemble_size=0)
+    with th.no_grad():
+        expected = mean_model.policy.unscale_action(mean_model.policy.make_network()(th.as_tensor(obs)).numpy())
+    np.testing.assert_allclose(mean_model.predict(obs)[0], expected, rtol=1e-5, atol=1e-6)
+
+
+def test_discrete_ensemble_is_majority_vote():
+    model = make(EPHERW, "CartPole-v1", ensemble_size=5)
+    obs = np.random.default_rng(0).normal(size=(20, 4)).astype(np.float32)
+    with th.no_grad():
+        votes = np.stack([model.policy.make_network(t)(th.as_tensor(obs)).argmax(-1).numpy() for t in model.policy.ensemble])
+    expected = (votes.sum(axis=0) >= 3).astype(int)  # two actions, five members: majority
+    np.testing.assert_array_equal(model.predict(obs)[0], expected)
+
+
+def test_policy_save_load_and_parameters(tmp_path):
+    model = make(VBPPE)
+    model.learn(PENDULUM_ITER_STEPS, log_interval=None)
+    obs = np.zeros((2, 3), dtype=np.float32)
+    model.policy.save(str(tmp_path / "policy.pt"))
+    policy = MlpPolicy.load(str(tmp_path / "policy.pt"))
+    np.testing.assert_array_equal(policy.predict(obs)[0], model.predict(obs)[0])
+
+    other = make(VBPPE, seed=9)
+    other.set_parameters(model.get_parameters())
+    np.testing.assert_array_equal(other.predict(obs)[0], model.predict(obs)[0])
+    assert th.equal(other.search_distribution.scale, model.search_distribution.scale)
+
+
+def test_set_env_and_load_overrides(tmp_path):
+    model = make(VBPPE)
+    model.set_env(make_vec_env("Pendulum-v1", n_envs=2, seed=0))
+    assert model.n_envs == 2
+    with pytest.raises(ValueError, match="n_envs"):
+        model.set_env(make_vec_env("Pendulum-v1", n_envs=17))
+    model.save(tmp_path / "m.zip")
+    loaded = VBPPE.load(tmp_path / "m.zip", env=make_vec_env("Pendulum-v1", n_envs=2), n_eval_episodes=8, ess_fraction=1.0)
+    assert loaded.n_eval_episodes == 8 and loaded.ess_bound == 4.0
+    loaded.learn(1, log_interval=None)
+    assert loaded._last_returns.shape == (4, 8)
+
+
+def test_subproc_vec_env():
+    env = make_vec_env("CartPole-v1", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv)
+    try:
+        model = make(VBPPE, env)
+        model.learn(1, log_interval=None)
+        assert model._n_updates == 1
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        (dict(population_size=1), "population_size"),
+        (dict(population_size=2.5), "population_size"),
+        (dict(n_eval_episodes=3), "n_eval_episodes"),
+        (dict(kl_bound=0.0), "kl_bound"),
+        (dict(ess_fraction=0.0), "ess_fraction"),
+        (dict(ess_fraction=1.5), "ess_fraction"),
+        (dict(alpha=1.1), "alpha"),
+        (dict(alpha="0.5"), "alpha"),
+        (dict(init_std=0.0), "init_std"),
+        (dict(ensemble_size=-1), "ensemble_size"),
+        (dict(prior=dict(kappa0=0.0)), "kappa0"),
+        (dict(prior=dict(beta0=-1.0)), "beta0"),
+        (dict(prior=dict(gamma=1.0)), "prior"),
+        (dict(eq6_scale="textbook"), "eq6_scale"),
+        (dict(kl_bound=float("nan")), "kl_bound"),
+    ],
+)
+def test_invalid_vbppe_arguments(kwargs, name):
+    with pytest.raises((ValueError, TypeError), match=name):
+        make(VBPPE, **kwargs)
+
+
+def test_invalid_ephe_rw_arguments():
+    with pytest.raises(ValueError, match="min_std"):
+        make(EPHERW, min_std=-1.0)
+    make(EPHERW, n_eval_episodes=1)  # no posterior: one episode per candidate is fine
+
+
+class _SpaceEnv(gym.Env):
+    def __init__(self, observation_space, action_space):
+        self.observation_space = observation_space
+        self.action_space = action_space
+
+    def reset(self, seed=None, options=None):
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, True, False, {}
+
+
+@pytest.mark.parametrize(
+    "observation_space, action_space, match",
+    [
+        (spaces.Box(-1, 1, (3,)), spaces.MultiDiscrete([2, 3]), "action space"),
+        (spaces.Box(-1, 1, (3,)), spaces.MultiBinary(2), "action space"),
+        (spaces.Box(-1, 1, (3,)), spaces.Dict({"a": spaces.Discrete(2)}), "action space"),
+        (spaces.Box(-1, 1, (3,)), spaces.Box(-np.inf, np.inf, (2,)), "finite bounds"),
+        (spaces.Box(0, 255, (32, 32, 3), dtype=np.uint8), spaces.Discrete(2), "image"),
+        (spaces.Dict({"x": spaces.Box(-1, 1, (3,))}), spaces.Discrete(2), "Dict"),
+    ],
+)
+def test_invalid_spaces(observation_space, action_space, match):
+    with pytest.raises(ValueError, match=match):
+        VBPPE("MlpPolicy", _SpaceEnv(observation_space, action_space), **SMALL)
+
+
+def test_too_many_envs():
+    with pytest.raises(ValueError, match="n_envs"):
+        make(VBPPE, DummyVecEnv([lambda: gym.make("Pendulum-v1")] * 17))
+
+
+def test_batched_forward_matches_torch_network():
+    model = make(VBPPE, policy_kwargs=dict(net_arch=[5, 6]))
+    policy = model.policy
+    assert policy.n_params == sum(p.numel() for p in policy.make_network().parameters())
+    thetas = th.randn(3, policy.n_params)
+    obs = th.randn(3, 4, 3)
+    out = policy.forward_batched(thetas, obs)
+    for g in range(3):
+        with th.no_grad():
+            th.testing.assert_close(out[g], policy.make_network(thetas[g])(obs[g]))
