@@ -21,7 +21,10 @@ from stable_baselines3.common.vec_env import VecEnv
 
 if TYPE_CHECKING:
     from sb3_vbppe.common.base import ParameterExplorationAlgorithm
+    from sb3_vbppe.common.policies import ParameterPolicy
 
+#: Use the grouped ``(G, K, in)`` forward whenever the slots allow it (see :class:`_ParameterLayout`).
+GROUPED_FORWARD = True
 #: Marks an env slot with no job (all jobs handed out): it keeps stepping with its last candidate, unused.
 IDLE = -1
 
@@ -91,6 +94,46 @@ class EpisodeScheduler:
         return starting, new_jobs // self.n_episodes
 
 
+class _ParameterLayout:
+    """
+    Which parameters each env slot uses, in the cheapest layout for the batched forward.
+
+    * **grouped**: when ``n_envs`` is a multiple of ``K`` and every block of ``K`` consecutive slots runs one candidate
+      (always the case for equal-length episodes), the forward is ``(G, K, in) @ (G, in, out)`` with one weight matrix
+      per group (``G = n_envs / K``), which reads ``K`` times less weight memory;
+    * **per slot**: otherwise ``(n_envs, 1, in) @ (n_envs, in, out)`` from a ``(n_envs, D)`` table.
+
+    The layout is rebuilt only when some slot changes candidate (at episode ends), never per step.
+    """
+
+    def __init__(self, candidates: th.Tensor, n_episodes: int, slot_candidates: np.ndarray) -> None:
+        self.candidates = candidates
+        self.group = n_episodes if GROUPED_FORWARD and slot_candidates.shape[0] % n_episodes == 0 else 0
+        #: the candidate whose parameters each slot uses (idle slots keep their last one)
+        self.slot_source = slot_candidates.copy()
+        self._rebuild()
+
+    def _rebuild(self) -> None:
+        blocks = self.slot_source.reshape(-1, self.group) if self.group > 1 else None
+        self.grouped = blocks is not None and bool(np.all(blocks == blocks[:, :1]))
+        index = blocks[:, 0] if blocks is not None and self.grouped else self.slot_source
+        self.params = self.candidates[th.as_tensor(index, device=self.candidates.device)]
+
+    def assign(self, slots: np.ndarray, new_candidates: np.ndarray) -> None:
+        """Slots ``slots`` now run ``new_candidates``."""
+        self.slot_source[slots] = new_candidates
+        self._rebuild()
+
+    def forward(self, policy: ParameterPolicy, features: th.Tensor) -> th.Tensor:
+        """Network outputs ``(n_envs, action_dim)`` for flat observations ``(n_envs, obs_dim)``, one batched pass."""
+        n_envs = features.shape[0]
+        if self.grouped:
+            outputs = policy.forward_batched(self.params, features.view(-1, self.group, features.shape[1]))
+        else:
+            outputs = policy.forward_batched(self.params, features.unsqueeze(1))
+        return outputs.reshape(n_envs, -1)
+
+
 def evaluate_population(
     algo: ParameterExplorationAlgorithm,
     env: VecEnv,
@@ -116,27 +159,28 @@ def evaluate_population(
     policy = algo.policy
     n_envs = env.num_envs
     scheduler = EpisodeScheduler(candidates.shape[0], n_episodes, n_envs)
-    slot_params = candidates[th.as_tensor(scheduler.slot_candidates(), device=candidates.device)].clone()
+    layout = _ParameterLayout(candidates, n_episodes, scheduler.slot_candidates())
     vec_normalize = algo.get_vec_normalize_env()
 
     env.seed(env_seed)
     obs = env.reset()
     with th.no_grad():
         while not scheduler.finished:
-            features = policy.obs_to_features(obs).unsqueeze(1)  # type: ignore[arg-type]
-            outputs = policy.forward_batched(slot_params, features).squeeze(1)
-            actions = policy.to_env_actions(outputs)
+            actions = policy.to_env_actions(layout.forward(policy, policy.obs_to_features(obs)))  # type: ignore[arg-type]
 
             new_obs, rewards, dones, infos = env.step(actions)
             algo.num_timesteps += n_envs
             callback.update_locals(locals())
             if not callback.on_step():
                 return None
-            algo._update_info_buffer(infos, dones)
+            # Episode statistics only appear in the infos of finished episodes: pass just those (O(1) per step).
+            ended = np.flatnonzero(dones)
+            if ended.size:
+                algo._update_info_buffer([infos[i] for i in ended], dones[ended])
 
             raw_rewards = rewards if vec_normalize is None else vec_normalize.get_original_reward()
             slots, new_candidates = scheduler.step(np.asarray(raw_rewards, dtype=np.float64), np.asarray(dones, dtype=bool))
             if slots.size:
-                slot_params[th.as_tensor(slots)] = candidates[th.as_tensor(new_candidates, device=candidates.device)]
+                layout.assign(slots, new_candidates)
             obs = new_obs
     return scheduler

@@ -1,0 +1,177 @@
+"""
+Gymnasium's ``Pendulum-v1`` as an SB3 ``VecEnv`` that steps ``N`` pendulums as numpy arrays.
+
+Step for step it is ``DummyVecEnv([lambda: Monitor(gym.make("Pendulum-v1"))] * N)`` seeded the same way: the same
+dynamics and float32/float64 arithmetic as ``gymnasium.envs.classic_control.PendulumEnv`` (with numpy >= 2's promotion
+rules), float64 state, float32 observations, truncation after 200 steps with SB3's auto-reset
+(``info["terminal_observation"]``, ``info["TimeLimit.truncated"]``), Monitor-style ``info["episode"]`` at each episode's
+end, and per-env random generators seeded exactly like gymnasium's (``seed(s)`` gives env ``i`` the seed ``s + i``),
+so initial states agree too. Rewards are float64 (as returned by the env; ``DummyVecEnv`` rounds them to float32).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+from sb3_vbppe.common.validation import check_int
+
+#: Physical constants of gymnasium's PendulumEnv (g is its default).
+MAX_SPEED = 8.0
+MAX_TORQUE = 2.0
+DT = 0.05
+GRAVITY = 10.0
+MASS = 1.0
+LENGTH = 1.0
+#: Initial angle and angular velocity are uniform in ``[-INIT_HIGH, INIT_HIGH]`` (gymnasium's DEFAULT_X, DEFAULT_Y).
+INIT_HIGH = np.array([np.pi, 1.0])
+#: ``Pendulum-v1``'s ``max_episode_steps``.
+MAX_EPISODE_STEPS = 200
+
+
+def angle_normalize(x: np.ndarray) -> np.ndarray:
+    """Wrap angles into ``[-pi, pi)`` as gymnasium does."""
+    return ((x + np.pi) % (2 * np.pi)) - np.pi
+
+
+class VecPendulum(VecEnv):
+    """
+    ``N`` independent ``Pendulum-v1`` environments stepped together.
+
+    :param n_envs: number of pendulums
+    :param seed: seed of the first reset (env ``i`` gets ``seed + i``); ``None``: fresh entropy
+    :param max_episode_steps: truncation length (``Pendulum-v1``: 200)
+    :param g: gravity (gymnasium's default 10.0)
+    """
+
+    def __init__(
+        self, n_envs: int, seed: int | None = None, max_episode_steps: int = MAX_EPISODE_STEPS, g: float = GRAVITY
+    ) -> None:
+        n_envs = check_int("n_envs", n_envs, low=1)
+        self.render_mode = None
+        high = np.array([1.0, 1.0, MAX_SPEED], dtype=np.float32)
+        super().__init__(
+            n_envs,
+            spaces.Box(low=-high, high=high, dtype=np.float32),
+            spaces.Box(low=-MAX_TORQUE, high=MAX_TORQUE, shape=(1,), dtype=np.float32),
+        )
+        self.max_episode_steps = check_int("max_episode_steps", max_episode_steps, low=1)
+        self.g = float(g)
+        self.theta = np.zeros(n_envs)
+        self.theta_dot = np.zeros(n_envs)
+        self.episode_steps = np.zeros(n_envs, dtype=np.int64)
+        self.episode_return = np.zeros(n_envs)
+        self.episode_start_time = np.zeros(n_envs)
+        self._t_start = time.time()
+        self._rngs: list[np.random.Generator | None] = [None] * n_envs
+        self._actions = np.zeros((n_envs, 1), dtype=np.float32)
+        if seed is not None:
+            self.seed(seed)
+
+    # --- dynamics ---------------------------------------------------------------------------------------------------
+
+    def _observe(self, index: slice | np.ndarray = slice(None)) -> np.ndarray:
+        theta = self.theta[index]
+        return np.stack([np.cos(theta), np.sin(theta), self.theta_dot[index]], axis=1).astype(np.float32)
+
+    def _reset_envs(self, indices: np.ndarray) -> None:
+        """New initial states for ``indices``, each from its own generator (seeded like gymnasium's, if a seed is set)."""
+        for i in indices:
+            seed = self._seeds[i]
+            if seed is not None or self._rngs[i] is None:
+                self._rngs[i], _ = seeding.np_random(seed)
+            rng = self._rngs[i]
+            assert rng is not None
+            self.theta[i], self.theta_dot[i] = rng.uniform(low=-INIT_HIGH, high=INIT_HIGH)
+            self._seeds[i] = None
+        self.episode_steps[indices] = 0
+        self.episode_return[indices] = 0.0
+        self.episode_start_time[indices] = time.time()
+
+    def reset(self) -> VecEnvObs:
+        self._reset_envs(np.arange(self.num_envs))
+        self._reset_seeds()
+        self._reset_options()
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return self._observe()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions).reshape(self.num_envs, 1)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        theta, theta_dot = self.theta, self.theta_dot
+        # The same expressions, in the same dtypes, as PendulumEnv.step (u keeps the action's dtype, float32).
+        u = np.clip(self._actions, -MAX_TORQUE, MAX_TORQUE)[:, 0]
+        costs = angle_normalize(theta) ** 2 + 0.1 * theta_dot**2 + 0.001 * (u**2)
+        new_theta_dot = theta_dot + (3 * self.g / (2 * LENGTH) * np.sin(theta) + 3.0 / (MASS * LENGTH**2) * u) * DT
+        new_theta_dot = np.clip(new_theta_dot, -MAX_SPEED, MAX_SPEED)
+        self.theta = theta + new_theta_dot * DT
+        self.theta_dot = new_theta_dot
+        rewards = -costs
+
+        self.episode_steps += 1
+        self.episode_return += rewards
+        dones = self.episode_steps >= self.max_episode_steps
+        obs = self._observe()
+        infos: list[dict[str, Any]] = [{"TimeLimit.truncated": False} for _ in range(self.num_envs)]
+        ended = np.flatnonzero(dones)
+        if ended.size:
+            now = time.time()
+            for i in ended:
+                infos[i] = {
+                    "TimeLimit.truncated": True,
+                    "terminal_observation": obs[i].copy(),
+                    "episode": {
+                        "r": round(float(self.episode_return[i]), 6),
+                        "l": int(self.episode_steps[i]),
+                        "t": round(now - self._t_start, 6),
+                    },
+                }
+            self._reset_envs(ended)
+            obs[ended] = self._observe(ended)
+        return obs, rewards, dones, infos
+
+    # --- the rest of the VecEnv interface ---------------------------------------------------------------------------
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        value = getattr(self, attr_name)
+        return [value for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
+        method = getattr(self, method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        # Episode statistics are reported as a Monitor would, so SB3's evaluate_policy may rely on them.
+        from stable_baselines3.common.monitor import Monitor
+
+        return [wrapper_class is Monitor for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None for _ in range(self.num_envs)]
+
+
+def make_vec_pendulum(n_envs: int = 676, seed: int | None = None, **kwargs: Any) -> VecPendulum:
+    """
+    A vectorised ``Pendulum-v1`` (see :class:`VecPendulum`), e.g. ``VBPPE("MlpPolicy", make_vec_pendulum(676))``.
+
+    :param n_envs: number of pendulums (default: the paper's ``J * K = 676``)
+    :param seed: seed of the first reset
+    :param kwargs: passed to :class:`VecPendulum`
+    """
+    return VecPendulum(n_envs, seed=seed, **kwargs)
