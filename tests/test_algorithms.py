@@ -18,7 +18,7 @@ from stable_baselines3.common.callbacks import (
 )
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.logger import KVWriter, Logger, configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 from sb3_vbppe import EPHERW, VBPPE, MlpPolicy
@@ -413,3 +413,55 @@ def test_batched_forward_matches_torch_network():
     for g in range(3):
         with th.no_grad():
             th.testing.assert_close(out[g], policy.make_network(thetas[g])(obs[g]))
+
+
+class _CaptureFormat(KVWriter):
+    def __init__(self):
+        self.records = []
+
+    def write(self, key_values, key_excluded, step=0):
+        self.records.append((step, dict(key_values)))
+
+
+def test_histograms_and_log_interval():
+    model = make(VBPPE)
+    capture = _CaptureFormat()
+    model.set_logger(Logger(folder=None, output_formats=[capture]))
+    model.learn(4 * PENDULUM_ITER_STEPS, log_interval=2)
+    assert [step for step, _ in capture.records] == [2 * PENDULUM_ITER_STEPS, 4 * PENDULUM_ITER_STEPS]
+    values = capture.records[-1][1]
+    assert values["train/iterations"] == 4
+    assert tuple(values["train/param_mean"].shape) == (model.policy.n_params,)
+    assert th.allclose(values["train/param_log_scale"], model.search_distribution.scale.log().float())
+
+
+def test_keyboard_interrupt_mid_iteration_then_exact_resume(tmp_path):
+    straight = make(VBPPE, make_vec_env("Pendulum-v1", n_envs=4, seed=0))
+    straight.learn(3 * PENDULUM_ITER_STEPS, log_interval=None)
+
+    calls = []
+
+    def interrupt(_locals, _globals):
+        calls.append(1)
+        if len(calls) == 1000:  # inside the second iteration (800 VecEnv steps per iteration)
+            raise KeyboardInterrupt
+        return True
+
+    model = make(VBPPE, make_vec_env("Pendulum-v1", n_envs=4, seed=0))
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(3 * PENDULUM_ITER_STEPS, callback=interrupt, log_interval=None)
+    assert model._n_updates == 1 and model.num_timesteps == PENDULUM_ITER_STEPS
+    model.save(tmp_path / "interrupted.zip")
+    resumed = VBPPE.load(tmp_path / "interrupted.zip", env=make_vec_env("Pendulum-v1", n_envs=4, seed=0))
+    resumed.learn(2 * PENDULUM_ITER_STEPS, reset_num_timesteps=False, log_interval=None)
+    assert_same_state(straight, resumed)
+    # The interrupted model itself can also just continue.
+    model.learn(2 * PENDULUM_ITER_STEPS, reset_num_timesteps=False, log_interval=None)
+    assert_same_state(straight, model)
+
+
+def test_discrete_observations():
+    model = VBPPE("MlpPolicy", gym.make("FrozenLake-v1"), **SMALL)
+    assert model.policy.obs_dim == 16  # one-hot, as SB3 preprocesses Discrete observations
+    model.learn(1, log_interval=None)
+    assert model.predict(np.int64(3))[0].shape == ()
