@@ -3,13 +3,18 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
 
 from sb3_vbppe import EPHERW, VBPPE
 from sb3_vbppe.envs import VecPendulum, make_vec_pendulum
 
 N_ENVS = 12
+
+
+def copy_states(venv, envs, indices):
+    """Put the gymnasium envs in the vectorised env's states ("driven with the same initial states")."""
+    for i in indices:
+        envs[i].unwrapped.state = np.array([venv.theta[i], venv.theta_dot[i]])
 
 
 def step_gym_envs(envs, actions):
@@ -19,53 +24,56 @@ def step_gym_envs(envs, actions):
         info = dict(info, terminated=terminated, truncated=truncated)
         if terminated or truncated:
             info["terminal_observation"] = ob
-            ob, _ = env.reset()
+            env.reset()
         obs.append(ob)
         rewards.append(reward)
         dones.append(terminated or truncated)
         infos.append(info)
-    return np.stack(obs), np.array(rewards), np.array(dones), infos
+    return obs, np.array(rewards), np.array(dones), infos
 
 
 def test_matches_gymnasium_pendulum_step_for_step():
     venv = VecPendulum(N_ENVS, seed=7)
     envs = [Monitor(gym.make("Pendulum-v1")) for _ in range(N_ENVS)]
+    for i, env in enumerate(envs):
+        env.reset(seed=i)
     obs = venv.reset()
-    expected = np.stack([env.reset(seed=7 + i)[0] for i, env in enumerate(envs)])
-    np.testing.assert_array_equal(obs, expected)
-    assert obs.dtype == np.float32
+    copy_states(venv, envs, range(N_ENVS))
+    np.testing.assert_array_equal(obs, np.stack([env.unwrapped._get_obs() for env in envs]))
+    assert obs.dtype == np.float32 and venv.observation_space.contains(obs[0])
+    assert np.all(np.abs(venv.theta) <= np.pi) and np.all(np.abs(venv.theta_dot) <= 1.0)
     rng = np.random.default_rng(0)
     n_episode_ends = 0
     for _ in range(450):  # two auto-resets
         actions = rng.uniform(-2.5, 2.5, size=(N_ENVS, 1)).astype(np.float32)  # some beyond the torque limit
         obs, rewards, dones, infos = venv.step(actions)
         obs_g, rewards_g, dones_g, infos_g = step_gym_envs(envs, actions)
-        np.testing.assert_array_equal(obs, obs_g)  # float64 state, float32 observations: exact
         np.testing.assert_allclose(rewards, rewards_g, rtol=0, atol=1e-6)
         np.testing.assert_array_equal(dones, dones_g)
+        if dones.any():
+            copy_states(venv, envs, np.flatnonzero(dones))  # both reset: continue from the same new states
+            obs_g = [env.unwrapped._get_obs() if done else ob for env, ob, done in zip(envs, obs_g, dones, strict=True)]
+        np.testing.assert_array_equal(obs, np.stack(obs_g))  # float64 state, float32 observations: exact
         for info, info_g in zip(infos, infos_g, strict=True):
-            assert info["TimeLimit.truncated"] == (info_g["truncated"] and not info_g["terminated"])
+            assert info.get("TimeLimit.truncated", False) == (info_g["truncated"] and not info_g["terminated"])
             if "terminal_observation" in info_g:
                 n_episode_ends += 1
                 np.testing.assert_array_equal(info["terminal_observation"], info_g["terminal_observation"])
                 assert info["episode"]["l"] == info_g["episode"]["l"] == 200
                 assert info["episode"]["r"] == pytest.approx(info_g["episode"]["r"], abs=1e-4)
             else:
-                assert "episode" not in info
+                assert "episode" not in info and "terminal_observation" not in info
     assert n_episode_ends == 2 * N_ENVS
 
 
-def test_matches_sb3_make_vec_env_seeding():
-    """Seeded like make_vec_env: env i gets seed + i, and the VecEnv API's seed() works the same way."""
-    ours = make_vec_pendulum(5, seed=3)
-    theirs = make_vec_env("Pendulum-v1", n_envs=5, seed=3)
-    np.testing.assert_array_equal(ours.reset(), theirs.reset())
-    ours.seed(11)
-    theirs.seed(11)
-    np.testing.assert_array_equal(ours.reset(), theirs.reset())
+def test_vec_env_seed_api():
+    """``seed(s)`` then ``reset()`` is the same as a fresh ``VecPendulum(n, seed=s)``; auto-resets continue the stream."""
+    a, b = make_vec_pendulum(5, seed=3), make_vec_pendulum(5)
+    b.seed(3)
+    np.testing.assert_array_equal(a.reset(), b.reset())
     actions = np.full((5, 1), 0.5, dtype=np.float32)
-    for _ in range(3):
-        np.testing.assert_array_equal(ours.step(actions)[0], theirs.step(actions)[0])
+    for _ in range(201):
+        np.testing.assert_array_equal(a.step(actions)[0], b.step(actions)[0])
 
 
 def test_seeding_reproducible():

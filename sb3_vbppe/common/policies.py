@@ -30,6 +30,11 @@ from sb3_vbppe.common.validation import check_int
 
 #: The paper's network (section IV): two hidden layers of 40 units with tanh.
 DEFAULT_NET_ARCH = (40, 40)
+#: Activations computed in place by numpy on CPU tensors: ``function(array, out)``.
+_NUMPY_ACTIVATIONS: dict[type[nn.Module], Any] = {
+    nn.Tanh: lambda array, out: np.tanh(array, out=out),
+    nn.ReLU: lambda array, out: np.maximum(array, 0.0, out=out),
+}
 #: Default number of sampled parameter vectors averaged when acting (the Monte Carlo size of ``u*``).
 DEFAULT_ENSEMBLE_SIZE = 32
 
@@ -132,18 +137,43 @@ class ParameterPolicy(BasePolicy):
         :param features: flat observations, shape ``(G, N, obs_dim)`` (use ``expand`` to share one batch)
         :return: outputs ``(G, N, action_dim)``: tanh-squashed actions in ``[-1, 1]`` for ``Box``, logits for ``Discrete``
         """
-        hidden = features
+        return self.forward_layers(self.layer_views(params), features)
+
+    def layer_views(self, params: th.Tensor) -> list[tuple[th.Tensor, th.Tensor]]:
+        """
+        Per layer, views into ``params`` ``(G, D)``: the transposed weights ``(G, in, out)`` and the biases
+        ``(G, 1, out)``. Computing them once per parameter table keeps the per-step work to the matrix products.
+        """
+        views = []
         offset = 0
-        last = len(self.layer_sizes) - 1
-        for i, (n_in, n_out) in enumerate(self.layer_sizes):
-            weight = params[:, offset : offset + n_out * n_in].view(-1, n_out, n_in)
+        for n_in, n_out in self.layer_sizes:
+            weight = params[:, offset : offset + n_out * n_in].view(-1, n_out, n_in).transpose(1, 2)
             offset += n_out * n_in
-            bias = params[:, offset : offset + n_out].unsqueeze(1)
+            views.append((weight, params[:, offset : offset + n_out].unsqueeze(1)))
             offset += n_out
-            hidden = th.baddbmm(bias, hidden, weight.transpose(1, 2))
+        return views
+
+    def forward_layers(self, views: list[tuple[th.Tensor, th.Tensor]], features: th.Tensor) -> th.Tensor:
+        """:meth:`forward_batched` from precomputed :meth:`layer_views`."""
+        hidden = features
+        last = len(views) - 1
+        for i, (weight, bias) in enumerate(views):
+            hidden = th.baddbmm(bias, hidden, weight)
             if i < last:
-                hidden = self.activation(hidden)
-        return th.tanh(hidden) if self.squash_output else hidden
+                hidden = self._activate(hidden, self.activation_fn)
+        return self._activate(hidden, nn.Tanh) if self.squash_output else hidden
+
+    def _activate(self, hidden: th.Tensor, activation_fn: type[nn.Module]) -> th.Tensor:
+        """
+        Apply the activation; in place through numpy for CPU tensors outside autograd when numpy has the function
+        (numpy's float32 tanh is several times faster than torch's on the CPU builds measured here).
+        """
+        numpy_fn = _NUMPY_ACTIVATIONS.get(activation_fn)
+        if numpy_fn is not None and hidden.device.type == "cpu" and not hidden.requires_grad:
+            array = hidden.numpy()
+            numpy_fn(array, array)
+            return hidden
+        return self.activation(hidden) if activation_fn is self.activation_fn else activation_fn()(hidden)
 
     def make_network(self, theta: th.Tensor | np.ndarray | None = None) -> nn.Sequential:
         """

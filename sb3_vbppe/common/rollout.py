@@ -118,6 +118,7 @@ class _ParameterLayout:
         self.grouped = blocks is not None and bool(np.all(blocks == blocks[:, :1]))
         index = blocks[:, 0] if blocks is not None and self.grouped else self.slot_source
         self.params = self.candidates[th.as_tensor(index, device=self.candidates.device)]
+        self.views: list[tuple[th.Tensor, th.Tensor]] | None = None
 
     def assign(self, slots: np.ndarray, new_candidates: np.ndarray) -> None:
         """Slots ``slots`` now run ``new_candidates``."""
@@ -127,10 +128,12 @@ class _ParameterLayout:
     def forward(self, policy: ParameterPolicy, features: th.Tensor) -> th.Tensor:
         """Network outputs ``(n_envs, action_dim)`` for flat observations ``(n_envs, obs_dim)``, one batched pass."""
         n_envs = features.shape[0]
+        if self.views is None:
+            self.views = policy.layer_views(self.params)
         if self.grouped:
-            outputs = policy.forward_batched(self.params, features.view(-1, self.group, features.shape[1]))
+            outputs = policy.forward_layers(self.views, features.view(-1, self.group, features.shape[1]))
         else:
-            outputs = policy.forward_batched(self.params, features.unsqueeze(1))
+            outputs = policy.forward_layers(self.views, features.unsqueeze(1))
         return outputs.reshape(n_envs, -1)
 
 

@@ -1,12 +1,14 @@
 """
 Gymnasium's ``Pendulum-v1`` as an SB3 ``VecEnv`` that steps ``N`` pendulums as numpy arrays.
 
-Step for step it is ``DummyVecEnv([lambda: Monitor(gym.make("Pendulum-v1"))] * N)`` seeded the same way: the same
+Step for step it is ``DummyVecEnv([lambda: Monitor(gym.make("Pendulum-v1"))] * N)`` from the same states: the same
 dynamics and float32/float64 arithmetic as ``gymnasium.envs.classic_control.PendulumEnv`` (with numpy >= 2's promotion
 rules), float64 state, float32 observations, truncation after 200 steps with SB3's auto-reset
-(``info["terminal_observation"]``, ``info["TimeLimit.truncated"]``), Monitor-style ``info["episode"]`` at each episode's
-end, and per-env random generators seeded exactly like gymnasium's (``seed(s)`` gives env ``i`` the seed ``s + i``),
-so initial states agree too. Rewards are float64 (as returned by the env; ``DummyVecEnv`` rounds them to float32).
+(``info["terminal_observation"]``, ``info["TimeLimit.truncated"]``) and Monitor-style ``info["episode"]`` at each
+episode's end. Rewards are float64 (as the env returns them; ``DummyVecEnv`` rounds them to float32).
+
+One difference on purpose: initial states come from one generator for the whole batch (seeded by ``seed(s)`` /
+``VecPendulum(n, seed=s)``), not from one gymnasium generator per env, so a reset of 676 pendulums is one numpy call.
 """
 
 from __future__ import annotations
@@ -18,7 +20,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from sb3_vbppe.common.validation import check_int
@@ -46,7 +47,7 @@ class VecPendulum(VecEnv):
     ``N`` independent ``Pendulum-v1`` environments stepped together.
 
     :param n_envs: number of pendulums
-    :param seed: seed of the first reset (env ``i`` gets ``seed + i``); ``None``: fresh entropy
+    :param seed: seed of the batch generator of initial states; ``None``: fresh entropy
     :param max_episode_steps: truncation length (``Pendulum-v1``: 200)
     :param g: gravity (gymnasium's default 10.0)
     """
@@ -68,9 +69,8 @@ class VecPendulum(VecEnv):
         self.theta_dot = np.zeros(n_envs)
         self.episode_steps = np.zeros(n_envs, dtype=np.int64)
         self.episode_return = np.zeros(n_envs)
-        self.episode_start_time = np.zeros(n_envs)
         self._t_start = time.time()
-        self._rngs: list[np.random.Generator | None] = [None] * n_envs
+        self._rng = np.random.default_rng()
         self._actions = np.zeros((n_envs, 1), dtype=np.float32)
         if seed is not None:
             self.seed(seed)
@@ -79,25 +79,26 @@ class VecPendulum(VecEnv):
 
     def _observe(self, index: slice | np.ndarray = slice(None)) -> np.ndarray:
         theta = self.theta[index]
-        return np.stack([np.cos(theta), np.sin(theta), self.theta_dot[index]], axis=1).astype(np.float32)
+        obs = np.empty((theta.shape[0], 3), dtype=np.float32)
+        # float64 results rounded to float32 on output, exactly as gymnasium's np.array(..., dtype=np.float32)
+        np.cos(theta, out=obs[:, 0], casting="same_kind")
+        np.sin(theta, out=obs[:, 1], casting="same_kind")
+        obs[:, 2] = self.theta_dot[index]
+        return obs
 
     def _reset_envs(self, indices: np.ndarray) -> None:
-        """New initial states for ``indices``, each from its own generator (seeded like gymnasium's, if a seed is set)."""
-        for i in indices:
-            seed = self._seeds[i]
-            if seed is not None or self._rngs[i] is None:
-                self._rngs[i], _ = seeding.np_random(seed)
-            rng = self._rngs[i]
-            assert rng is not None
-            self.theta[i], self.theta_dot[i] = rng.uniform(low=-INIT_HIGH, high=INIT_HIGH)
-            self._seeds[i] = None
+        """New initial states for ``indices``, uniform in ``[-INIT_HIGH, INIT_HIGH]`` as in gymnasium."""
+        if self._seeds[0] is not None:
+            self._rng = np.random.default_rng(self._seeds[0])
+            self._reset_seeds()
+        state = self._rng.uniform(low=-INIT_HIGH, high=INIT_HIGH, size=(indices.shape[0], 2))
+        self.theta[indices] = state[:, 0]
+        self.theta_dot[indices] = state[:, 1]
         self.episode_steps[indices] = 0
         self.episode_return[indices] = 0.0
-        self.episode_start_time[indices] = time.time()
 
     def reset(self) -> VecEnvObs:
         self._reset_envs(np.arange(self.num_envs))
-        self._reset_seeds()
         self._reset_options()
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return self._observe()
@@ -120,7 +121,7 @@ class VecPendulum(VecEnv):
         self.episode_return += rewards
         dones = self.episode_steps >= self.max_episode_steps
         obs = self._observe()
-        infos: list[dict[str, Any]] = [{"TimeLimit.truncated": False} for _ in range(self.num_envs)]
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         ended = np.flatnonzero(dones)
         if ended.size:
             now = time.time()
