@@ -196,9 +196,7 @@ def report(out: Path) -> str:
             values = [last_100(d, column) for d in runs]
             cells.append(fmt.format(np.mean(values), np.std(values)))
         paper = PAPER.get(run, {}).get("reward")
-        lines.append(
-            f"| {LABELS[run]} | {len(runs)} | {' | '.join(cells)} | {fmt.format(*paper) if paper else '-'} |"
-        )
+        lines.append(f"| {LABELS[run]} | {len(runs)} | {' | '.join(cells)} | {fmt.format(*paper) if paper else '-'} |")
     lines += [
         "",
         "### Table II: entropy per parameter over the last 100 iterations (mean ± std over seeds)",

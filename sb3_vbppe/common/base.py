@@ -14,16 +14,21 @@ stores that state, so resuming from it repeats the interrupted iteration exactly
 
 from __future__ import annotations
 
+import io
+import pathlib
 import sys
 import time
 from abc import abstractmethod
+from collections import deque
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
+from stable_baselines3.common import utils
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv
@@ -144,6 +149,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             support_multi_env=True,
             seed=seed,
         )
+        #: which class saved a file (checked by :meth:`load`)
+        self._algorithm = type(self).__name__
         #: iterations completed (one per update of the search distribution)
         self._n_updates = 0
         #: ``num_timesteps`` at the end of the last completed iteration (what a save stores)
@@ -286,6 +293,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         if result is None:
             return False
         callback.on_rollout_end()
+        self._check_returns(result.returns)
 
         # Line 8: mean-reward posterior per candidate (eqs. 7, 8).
         r_tilde, v_tilde = self._reward_estimate(result.returns)
@@ -300,6 +308,70 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self._last_reward_estimate = (r_tilde, v_tilde)
         self._last_returns = result.returns
         return True
+
+    def _check_returns(self, returns: np.ndarray) -> None:
+        """Stop with a clear error (the model left as after the last completed iteration) on a NaN or infinite return."""
+        bad = np.argwhere(~np.isfinite(returns))
+        if bad.size:
+            candidate, episode = (int(i) for i in bad[0])
+            raise ValueError(
+                f"episode {episode} of candidate {candidate} in iteration {self._n_updates + 1} returned "
+                f"{returns[candidate, episode]} ({bad.shape[0]} non-finite returns in all): such returns cannot be weighted. "
+                f"The model is left as after iteration {self._n_updates} and can be saved; make the environment's rewards "
+                f"finite (e.g. clip them in a wrapper) before training on."
+            )
+
+    # --- acting ensemble ------------------------------------------------------------------------------------------
+
+    def set_ensemble_size(self, ensemble_size: int) -> None:
+        """
+        Change the number ``M`` of parameter vectors :meth:`predict` averages and redraw them from the current search
+        distribution. The draw uses a generator derived from (but not advancing) the training generator, so training
+        continues exactly as it would have; ``ensemble_size=0`` acts with the mean parameters.
+        """
+        self.ensemble_size = check_int("ensemble_size", ensemble_size, low=0)
+        policy_kwargs = dict(self.policy_kwargs, ensemble_size=self.ensemble_size)
+        self.policy = self.policy_class(self.observation_space, self.action_space, **policy_kwargs).to(self.device)  # type: ignore[assignment]
+        side = th.Generator()
+        side.set_state(self.rng.generator.get_state())
+        derived = th.Generator().manual_seed(int(th.randint(0, 2**62, (1,), generator=side)))
+        ensemble = self.search_distribution.sample(self.ensemble_size, derived)
+        self.policy.set_acting_params(self.search_distribution.mean.float(), ensemble.float())
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfParameterExplorationAlgorithm],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfParameterExplorationAlgorithm:
+        """
+        Load a model saved by :meth:`save` (see ``BaseAlgorithm.load``). Keyword arguments override saved
+        hyperparameters (validated as at construction); ``ensemble_size=M`` redraws the acting ensemble with ``M``
+        members (:meth:`set_ensemble_size`).
+
+        :raises ValueError: if the file is not a saved model of this class (another algorithm's, or not a model at all)
+        """
+        try:
+            data, _, _ = load_from_zip_file(path, load_data=True, custom_objects=custom_objects, device="cpu")
+        except ValueError as error:
+            raise ValueError(f"{path!s} is not a saved {cls.__name__} model: {error}") from error
+        saved = data.get("_algorithm") if data else None
+        if saved != cls.__name__:
+            what = f"holds a model of {saved}" if saved else "is not a model saved by sb3-vbppe"
+            hint = f"; load it with {saved}.load" if saved else ""
+            raise ValueError(f"{path!s} {what}, not of {cls.__name__}{hint}")
+        if isinstance(path, io.BufferedIOBase):
+            path.seek(0)
+        ensemble_size = kwargs.pop("ensemble_size", None)
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if ensemble_size is not None and ensemble_size != model.ensemble_size:
+            model.set_ensemble_size(ensemble_size)
+        return model
 
     # --- the SB3 training loop --------------------------------------------------------------------------------------
 
@@ -345,6 +417,34 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         callback.on_training_end()
         return self
 
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        """
+        SB3's set-up of ``learn`` (timers, episode buffers, counters, logger, callbacks) without its reset of the env:
+        every iteration seeds and resets the env itself, and an extra reset would only feed ``VecNormalize`` one more
+        batch of observations, so that a reloaded run would not continue exactly.
+        """
+        self.start_time = time.time_ns()
+        if self.ep_info_buffer is None or reset_num_timesteps:
+            self.ep_info_buffer = deque(maxlen=self._stats_window_size)
+            self.ep_success_buffer = deque(maxlen=self._stats_window_size)
+        if reset_num_timesteps:
+            self.num_timesteps = 0
+            self._episode_num = 0
+        else:
+            total_timesteps += self.num_timesteps
+        self._total_timesteps = total_timesteps
+        self._num_timesteps_at_start = self.num_timesteps
+        if not self._custom_logger:
+            self._logger = utils.configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
+        return total_timesteps, self._init_callback(callback, progress_bar)
+
     def dump_logs(self) -> None:
         """Write the statistics of the last iteration to the logger."""
         time_elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
@@ -367,6 +467,9 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             self.logger.record("train/reward_mean", float(np.mean(estimate[0])))
             self.logger.record("train/reward_var_mean", float(np.mean(estimate[1])))
         histograms = ("stdout", "log", "json", "csv")
+        log_scale = self.search_distribution.log_scale()
+        self.logger.record("train/log_scale_min", float(log_scale.min()))
+        self.logger.record("train/log_scale_max", float(log_scale.max()))
         self.logger.record("train/param_mean", self.search_distribution.mean.float(), exclude=histograms)
-        self.logger.record("train/param_log_scale", self.search_distribution.log_scale().float(), exclude=histograms)
+        self.logger.record("train/param_log_scale", log_scale.float(), exclude=histograms)
         self.logger.dump(step=self.num_timesteps)

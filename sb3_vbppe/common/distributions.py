@@ -33,6 +33,11 @@ _POLAR_ACCEPTANCE = math.pi / 4.0
 _POLAR_OVERDRAW = 1.1
 
 
+#: Numerical floor of a Gaussian's standard deviation, applied only where the weighted maximum-likelihood std is
+#: (nearly) 0: the square root of the smallest normal float64, so that the variance is still a normal number.
+SMALLEST_STD = math.sqrt(float(np.finfo(np.float64).tiny))
+
+
 def student_t_entropy_per_param(df: float, scale: np.ndarray) -> float:
     """
     Mean differential entropy (nats) per coordinate of a diagonal Student-t with common ``df`` and per-coordinate
@@ -274,6 +279,10 @@ class DiagonalGaussian(SearchDistribution):
         return gaussian_entropy_per_param(self.std.numpy())
 
     def update(self, samples: np.ndarray, weights: np.ndarray) -> None:
-        """Weighted maximum likelihood (EPHE-RW) with this distribution's ``min_std`` floor."""
+        """
+        Weighted maximum likelihood (EPHE-RW) with this distribution's ``min_std`` floor. With ``min_std=0`` a
+        coordinate whose weighted samples all coincide would get ``std = 0``; it gets :data:`SMALLEST_STD` instead, so
+        the distribution stays proper (its log-density and entropy finite).
+        """
         mean, std = weighted_gaussian_mle(samples, weights, self.min_std)
-        self._set(mean, std)
+        self._set(mean, np.maximum(std, SMALLEST_STD))
