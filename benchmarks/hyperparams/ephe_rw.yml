@@ -1,0 +1,26 @@
+# rl-baselines3-zoo hyperparameters for EPHE-RW (python -m benchmarks.zoo --algo ephe_rw ...).
+
+# The paper's baseline (section IV) with the std floor that reproduces its entropy (ALGORITHM.md section 3).
+Pendulum-v1:
+  n_envs: 676
+  n_timesteps: !!float 1.352e8
+  policy: 'MlpPolicy'
+  population_size: 26
+  n_eval_episodes: 26
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 1.0
+  min_std: 0.001
+  policy_kwargs: "dict(net_arch=[40, 40], activation_fn=nn.Tanh)"
+
+MountainCarContinuous-v0:
+  n_envs: 16
+  n_timesteps: !!float 2e6
+  policy: 'MlpPolicy'
+  population_size: 16
+  n_eval_episodes: 4
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 0.5
+  min_std: 0.001
+  policy_kwargs: "dict(net_arch=[16], activation_fn=nn.Tanh)"

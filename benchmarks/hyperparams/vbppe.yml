@@ -1,0 +1,28 @@
+# rl-baselines3-zoo hyperparameters for VBPPE (python -m benchmarks.zoo --algo vbppe ...).
+
+# The paper's experiment (section IV): J = K = 26, MLP 3-40-40-1 tanh, KL bound 0.5, ESS bound 13,
+# alpha = 1 - 1/D, the reference prior, 1000 iterations of 135,200 steps. Through the zoo's DummyVecEnv this is
+# about 35 min per seed on one core; benchmarks/paper.py runs the same settings on the vectorised Pendulum.
+Pendulum-v1:
+  n_envs: 676
+  n_timesteps: !!float 1.352e8
+  policy: 'MlpPolicy'
+  population_size: 26
+  n_eval_episodes: 26
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 1.0
+  eq6_scale: 'results'
+  policy_kwargs: "dict(net_arch=[40, 40], activation_fn=nn.Tanh)"
+
+# Tried: 60 iterations (see benchmarks/results/zoo.md)
+MountainCarContinuous-v0:
+  n_envs: 16
+  n_timesteps: !!float 2e6
+  policy: 'MlpPolicy'
+  population_size: 16
+  n_eval_episodes: 4
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 0.5
+  policy_kwargs: "dict(net_arch=[16], activation_fn=nn.Tanh)"
