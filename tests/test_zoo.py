@@ -1,5 +1,6 @@
 """rl-baselines3-zoo integration, end to end on a tiny budget: train, the zoo's log layout, enjoy."""
 
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +12,7 @@ import yaml
 pytest.importorskip("rl_zoo3")  # the `zoo` extra; CI installs it
 
 ROOT = Path(__file__).resolve().parents[1]
+MUJOCO_ENTRIES = {"InvertedPendulum-v5", "Swimmer-v5"}
 
 
 def zoo(*args: str, cwd: Path) -> str:
@@ -71,6 +73,8 @@ def test_shipped_hyperparameters_construct():
         entries = yaml.safe_load((ROOT / "benchmarks" / "hyperparams" / name).read_text())
         assert "Pendulum-v1" in entries
         for env_id, params in entries.items():
+            if env_id in MUJOCO_ENTRIES and importlib.util.find_spec("mujoco") is None:
+                continue  # the `mujoco` extra is not installed
             params = dict(params)
             n_envs = params.pop("n_envs")
             params.pop("n_timesteps")

@@ -24,3 +24,24 @@ MountainCarContinuous-v0:
   init_std: 0.5
   min_std: 0.001
   policy_kwargs: "dict(net_arch=[16], activation_fn=nn.Tanh)"
+
+# MuJoCo (pip install -e ".[zoo,mujoco]"): episodes end early on failure, so lengths vary.
+InvertedPendulum-v5:
+  n_envs: 8
+  n_timesteps: !!float 3e5
+  policy: 'MlpPolicy'
+  population_size: 16
+  n_eval_episodes: 4
+  init_std: 0.5
+  min_std: 0.001
+  policy_kwargs: "dict(net_arch=[16], activation_fn=nn.Tanh)"
+
+Swimmer-v5:
+  n_envs: 16
+  n_timesteps: !!float 2e6
+  policy: 'MlpPolicy'
+  population_size: 16
+  n_eval_episodes: 4
+  init_std: 0.5
+  min_std: 0.001
+  policy_kwargs: "dict(net_arch=[16], activation_fn=nn.Tanh)"

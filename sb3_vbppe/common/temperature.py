@@ -15,9 +15,10 @@ condition ``L(beta) = alpha c1`` with
     ``L(beta) = KL(w_tilde || uniform) + beta**2 / 2 sum_j w_tilde_j v_j + (1 - alpha) (sum_j w_tilde_j log p_j - c2)``
 
 which increases with ``beta``. The constraints of eq. (14), as resolved by ALGORITHM.md, are
-``c1 <= kl_bound`` and ``ESS >= ess_bound``: ``c1`` grows from 0 towards ``kl_bound`` and stops where the ESS bound
-would be broken. Because ``beta*(c1)`` is increasing, that line search over ``c1`` is a search over ``beta`` between
-``beta*(0)`` and ``beta*(kl_bound)``; every solve is a bisection on ``log beta``.
+``c1 <= kl_bound`` and ``ESS >= ess_bound``: ``c1`` grows from 0 towards ``kl_bound`` and stops at the first point
+where the ESS bound would be broken. Because ``beta*(c1)`` is increasing, that line search over ``c1`` is a search over
+``beta`` between ``beta*(0)`` and ``beta*(kl_bound)``: both ends are bisections on ``log beta``, the first violation is
+found by a short scan along the path and pinned by another bisection.
 """
 
 from __future__ import annotations
@@ -42,6 +43,11 @@ BETA_RANGE = 1e12
 MIN_REWARD_SCALE = 1e-200
 #: Bisection stops when the bracket on ``log beta`` is narrower than this (a relative accuracy of ``beta`` of 1e-12).
 LOG_BETA_TOL = 1e-12
+#: Points of the scan for the first ESS violation between ``beta*(0)`` and ``beta*(kl_bound)``, log-spaced in ``beta``.
+#: The ESS falls monotonically along that path when ``v = 0`` and ``alpha = 1`` (raising ``beta`` tilts ``w**2`` more
+#: than ``w`` towards high returns); with ``v > 0`` or the entropy term it need not, and the scan catches a violation
+#: anywhere on the path up to its resolution, so the rule "stop at the first violation" is kept.
+ESS_SCAN_POINTS = 16
 #: Safety net for the bisection loop: ``log2(2 * log(BETA_RANGE) / LOG_BETA_TOL)`` is about 46 halvings.
 MAX_BISECTIONS = 200
 
@@ -207,13 +213,17 @@ def solve_temperature(
     capped = x_kl == hi and lagrangian(hi) < target
     status: SolveStatus
 
-    if ess_at(x_kl) >= ess_bound:
+    # Line search over c1 (eq. 14): walk beta from beta*(0) towards beta*(kl_bound) and stop at the first point that
+    # breaks the ESS bound; a scan finds the first violation, a bisection then pins the crossing.
+    scan = np.linspace(x_zero, x_kl, ESS_SCAN_POINTS)
+    first_bad = next((i for i, x in enumerate(scan) if ess_at(float(x)) < ess_bound), None)
+    if first_bad is None:
         x, c1, status = x_kl, kl_bound, ("cap" if capped else "kl")
-    elif ess_at(x_zero) < ess_bound:
+    elif first_bad == 0:
         x, c1, status = x_zero, 0.0, "ess_at_zero"
     else:
-        # ESS >= bound at x_zero and < bound at x_kl: bisect for the crossing, keeping the side where ESS >= bound.
-        x = _bisect_log_beta(lambda x: ess_bound - ess_at(x), x_zero, x_kl)
+        # ESS >= bound at scan[first_bad - 1] and < bound at scan[first_bad]: keep the side where ESS >= bound.
+        x = _bisect_log_beta(lambda x: ess_bound - ess_at(x), float(scan[first_bad - 1]), float(scan[first_bad]))
         c1 = min(max(lagrangian(x) / alpha, 0.0), kl_bound)
         status = "ess"
 
