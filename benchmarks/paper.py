@@ -62,20 +62,6 @@ PAPER = {
 LABELS = {"vbppe": "VBPPE (default eq. 6 scale)", "ephe_rw": "EPHE-RW (min_std 1e-3)", "vbppe_printed": "VBPPE, printed eq. 6"}
 
 
-def evaluate(model: Any, seed: int) -> float:
-    """Mean return of ``EVAL_EPISODES`` episodes, all run at once on the vectorised Pendulum."""
-    from sb3_vbppe.envs import make_vec_pendulum
-
-    env = make_vec_pendulum(EVAL_EPISODES, seed=seed)
-    obs = env.reset()
-    returns = np.zeros(EVAL_EPISODES)
-    for _ in range(env.max_episode_steps):
-        action, _ = model.predict(obs, deterministic=True)
-        obs, rewards, _, _ = env.step(action)
-        returns += rewards
-    return float(returns.mean())
-
-
 def run_one(job: tuple[str, int, int, int, Path]) -> str:
     """Train one seed of one run and write its curve; returns a one-line summary."""
     run, seed, iterations, eval_every, out = job
@@ -83,7 +69,7 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
     from stable_baselines3.common.callbacks import BaseCallback
 
     from sb3_vbppe import EPHERW, VBPPE
-    from sb3_vbppe.envs import make_vec_pendulum
+    from sb3_vbppe.envs import evaluate_pendulum, make_vec_pendulum
 
     th.set_num_threads(1)
     algo_name, kwargs, _ = RUNS[run]
@@ -116,11 +102,9 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
         )
         if iteration % eval_every == 0:
             eval_seed = EVAL_SEED_OFFSET + 1000 * seed + iteration
-            row["eval_ensemble"] = evaluate(model, eval_seed)
-            ensemble_size = model.policy.ensemble_size
-            model.policy.ensemble_size = 0
-            row["eval_mean_policy"] = evaluate(model, eval_seed)
-            model.policy.ensemble_size = ensemble_size
+            row["eval_ensemble"] = float(evaluate_pendulum(model, EVAL_EPISODES, eval_seed).mean())
+            with model.policy.mean_parameters():
+                row["eval_mean_policy"] = float(evaluate_pendulum(model, EVAL_EPISODES, eval_seed).mean())
         rows.append(row)
         if iteration % 100 == 0:
             print(

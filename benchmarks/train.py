@@ -18,12 +18,11 @@ import argparse
 import time
 from pathlib import Path
 
-import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_vbppe import EPHERW, VBPPE
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
-from sb3_vbppe.envs import make_vec_pendulum
+from sb3_vbppe.envs import evaluate_pendulum, make_vec_pendulum
 
 ITERATION_STEPS = 26 * 26 * 200
 
@@ -53,18 +52,6 @@ class PrintProgress(BaseCallback):
             )
 
 
-def evaluate(model: ParameterExplorationAlgorithm, n_episodes: int, seed: int) -> tuple[float, float]:
-    """Mean and std of the return of ``n_episodes`` episodes (one batch of vectorised pendulums)."""
-    env = make_vec_pendulum(n_episodes, seed=seed)
-    obs = env.reset()
-    returns = np.zeros(n_episodes)
-    for _ in range(env.max_episode_steps):
-        action, _ = model.predict(obs, deterministic=True)
-        obs, rewards, _, _ = env.step(action)
-        returns += rewards
-    return float(returns.mean()), float(returns.std())
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", choices=["vbppe", "ephe_rw"], default="vbppe")
@@ -86,14 +73,13 @@ def main() -> None:
     elapsed = time.time() - start
     print(f"trained {model._n_updates} iterations ({model.num_timesteps:.3g} steps) in {elapsed:.0f} s")
 
-    u_star = evaluate(model, 100, seed=10_000 + args.seed)
-    ensemble_size = model.policy.ensemble_size
-    model.policy.ensemble_size = 0
-    mean_policy = evaluate(model, 100, seed=10_000 + args.seed)
-    model.policy.ensemble_size = ensemble_size
+    u_star = evaluate_pendulum(model, 100, seed=10_000 + args.seed)
+    with model.policy.mean_parameters():
+        mean_policy = evaluate_pendulum(model, 100, seed=10_000 + args.seed)
     print(f"final entropy per parameter: {model.search_distribution.entropy_per_param():.3f}")
-    print(f"evaluation over 100 episodes: ensemble policy u* (M={ensemble_size}) {u_star[0]:.1f} +- {u_star[1]:.1f}")
-    print(f"                              mean-parameter policy      {mean_policy[0]:.1f} +- {mean_policy[1]:.1f}")
+    ensemble_size = model.policy.ensemble_size
+    print(f"evaluation over 100 episodes: ensemble policy u* (M={ensemble_size}) {u_star.mean():.1f} +- {u_star.std():.1f}")
+    print(f"                              mean-parameter policy      {mean_policy.mean():.1f} +- {mean_policy.std():.1f}")
     path = args.output / f"{args.algo}_pendulum_seed{args.seed}.zip"
     model.save(path)
     print(f"saved {path}")

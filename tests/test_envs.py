@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.monitor import Monitor
 
 from sb3_vbppe import EPHERW, VBPPE
@@ -111,3 +112,19 @@ def test_grouped_and_per_slot_forward_agree(monkeypatch):
         model.learn(1, log_interval=None)
         returns[grouped] = model._last_returns
     np.testing.assert_allclose(returns[True], returns[False], rtol=1e-3)
+
+
+def test_evaluate_pendulum_ensemble_and_mean_parameters():
+    from sb3_vbppe.envs import evaluate_pendulum
+
+    model = VBPPE("MlpPolicy", make_vec_pendulum(16), population_size=4, n_eval_episodes=4, ensemble_size=3, seed=0)
+    returns = evaluate_pendulum(model, 5, seed=1)
+    assert returns.shape == (5,) and np.all(returns < 0)
+    np.testing.assert_array_equal(returns, evaluate_pendulum(model.policy, 5, seed=1))
+    with model.policy.mean_parameters():
+        mean_returns = evaluate_pendulum(model, 5, seed=1)
+        obs = np.zeros((1, 3), dtype=np.float32)
+        expected = model.policy.unscale_action(model.policy.make_network()(th.as_tensor(obs)).detach().numpy())
+        np.testing.assert_allclose(model.predict(obs)[0], expected, rtol=1e-5, atol=1e-6)
+    assert model.policy.ensemble_size == 3
+    assert not np.array_equal(returns, mean_returns)

@@ -271,3 +271,25 @@ def test_load_with_device_auto_and_another_ensemble_size(tmp_path):
     assert th.equal(model.search_distribution.scale, bigger.search_distribution.scale)
     bigger.save(tmp_path / "bigger.zip")
     assert VBPPE.load(tmp_path / "bigger.zip").policy.ensemble.shape[0] == 7
+
+
+def test_callback_stop_mid_iteration_then_exact_resume(tmp_path):
+    straight = VBPPE("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=4, seed=0), **SMALL)
+    straight.learn(3 * 3200, log_interval=None)
+
+    calls = []
+
+    def stop_in_second_iteration(_locals, _globals):
+        calls.append(1)
+        return len(calls) < 1000  # 800 VecEnv steps per iteration
+
+    model = VBPPE("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=4, seed=0), **SMALL)
+    model.learn(3 * 3200, callback=stop_in_second_iteration, log_interval=None)
+    assert model._n_updates == 1 and model.num_timesteps == 3200
+    model.save(tmp_path / "stopped.zip")
+    resumed = VBPPE.load(tmp_path / "stopped.zip", env=make_vec_env("Pendulum-v1", n_envs=4, seed=0))
+    resumed.learn(2 * 3200, reset_num_timesteps=False, log_interval=None)
+    for key, value in straight.get_parameters()["search_distribution"].items():
+        assert th.equal(value, resumed.get_parameters()["search_distribution"][key])
+    assert th.equal(straight.policy.ensemble, resumed.policy.ensemble)
+    assert resumed.num_timesteps == straight.num_timesteps

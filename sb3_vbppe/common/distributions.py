@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from typing import ClassVar
 
 import numpy as np
 import torch as th
@@ -113,10 +114,33 @@ class SearchDistribution(nn.Module, ABC):
         """Number of parameters ``D``."""
         return int(self.mean.shape[0])
 
+    #: Name of the float64 buffer holding the per-coordinate scale (``"scale"`` or ``"std"``); the location is ``loc``.
+    _scale_name: ClassVar[str]
+    loc: th.Tensor
+
     @property
-    @abstractmethod
     def mean(self) -> th.Tensor:
         """The location ``(D,)``: the mean where it exists (Student-t: ``df > 1``), and the centre of symmetry."""
+        return self.loc
+
+    def log_scale(self) -> th.Tensor:
+        """Log of the per-coordinate scale (Student-t scale or Gaussian std), shape ``(D,)``."""
+        return getattr(self, self._scale_name).log()
+
+    def _set_location_scale(self, loc: np.ndarray, scale: np.ndarray) -> None:
+        """Validate and store the location and scale buffers (re-registered if ``D`` changes)."""
+        name = self._scale_name
+        loc_t, scale_t = _as_buffer(loc), _as_buffer(scale)
+        if loc_t.ndim != 1 or loc_t.shape != scale_t.shape or loc_t.numel() == 0:
+            raise ValueError(f"loc and {name} must be non-empty 1-D arrays of one shape, got {loc_t.shape}, {scale_t.shape}")
+        if not bool(th.isfinite(loc_t).all()) or not bool((scale_t > 0).all()) or not bool(th.isfinite(scale_t).all()):
+            raise ValueError(f"loc must be finite and {name} finite and > 0")
+        for buffer_name, value in (("loc", loc_t), (name, scale_t)):
+            current = getattr(self, buffer_name)
+            if current.shape == value.shape:
+                current.copy_(value)
+            else:
+                setattr(self, buffer_name, value)
 
     @abstractmethod
     def sample(self, n: int, generator: th.Generator | None = None) -> th.Tensor:
@@ -125,10 +149,6 @@ class SearchDistribution(nn.Module, ABC):
     @abstractmethod
     def log_prob(self, theta: th.Tensor) -> th.Tensor:
         """Log-density of each row of ``theta`` ``(n, D)``, summed over coordinates: shape ``(n,)``."""
-
-    @abstractmethod
-    def log_scale(self) -> th.Tensor:
-        """Log of the per-coordinate scale (Student-t scale or Gaussian std), shape ``(D,)``."""
 
     @abstractmethod
     def entropy_per_param(self) -> float:
@@ -157,6 +177,8 @@ class DiagonalStudentT(SearchDistribution):
     :param eq6_scale: scale reading of eq. (6) used by :meth:`update` (see :data:`~sb3_vbppe.common.normal_gamma.Eq6Scale`)
     """
 
+    _scale_name = "scale"
+
     def __init__(
         self,
         df: float,
@@ -177,24 +199,10 @@ class DiagonalStudentT(SearchDistribution):
         self._set(df, loc, scale)
 
     def _set(self, df: float, loc: np.ndarray, scale: np.ndarray) -> None:
-        loc_t, scale_t = _as_buffer(loc), _as_buffer(scale)
-        if loc_t.ndim != 1 or loc_t.shape != scale_t.shape or loc_t.numel() == 0:
-            raise ValueError(f"loc and scale must be non-empty 1-D arrays of one shape, got {loc_t.shape}, {scale_t.shape}")
         if not float(df) > 0.0:
             raise ValueError(f"df must be > 0 (or math.inf), got {df}")
-        if not bool(th.isfinite(loc_t).all()) or not bool((scale_t > 0).all()) or not bool(th.isfinite(scale_t).all()):
-            raise ValueError("loc must be finite and scale finite and > 0")
+        self._set_location_scale(loc, scale)
         self.df.copy_(_as_buffer(df))
-        if self.loc.shape != loc_t.shape:
-            self.loc = loc_t
-            self.scale = scale_t
-        else:
-            self.loc.copy_(loc_t)
-            self.scale.copy_(scale_t)
-
-    @property
-    def mean(self) -> th.Tensor:
-        return self.loc
 
     @property
     def is_gaussian(self) -> bool:
@@ -217,9 +225,6 @@ class DiagonalStudentT(SearchDistribution):
     def log_prob(self, theta: th.Tensor) -> th.Tensor:
         return self._torch_dist().log_prob(th.as_tensor(theta, dtype=th.float64)).sum(dim=-1)
 
-    def log_scale(self) -> th.Tensor:
-        return self.scale.log()
-
     def entropy_per_param(self) -> float:
         return student_t_entropy_per_param(float(self.df), self.scale.numpy())
 
@@ -238,6 +243,8 @@ class DiagonalGaussian(SearchDistribution):
     :param min_std: floor on the standard deviation applied by :meth:`update` (the paper's EPHE-RW: 1e-3)
     """
 
+    _scale_name = "std"
+
     def __init__(self, mean: np.ndarray, std: np.ndarray, min_std: float = 0.0) -> None:
         super().__init__()
         self.min_std = check_real("min_std", min_std, low=0.0)
@@ -248,21 +255,7 @@ class DiagonalGaussian(SearchDistribution):
         self._set(mean, std)
 
     def _set(self, mean: np.ndarray, std: np.ndarray) -> None:
-        mean_t, std_t = _as_buffer(mean), _as_buffer(std)
-        if mean_t.ndim != 1 or mean_t.shape != std_t.shape or mean_t.numel() == 0:
-            raise ValueError(f"mean and std must be non-empty 1-D arrays of one shape, got {mean_t.shape}, {std_t.shape}")
-        if not bool(th.isfinite(mean_t).all()) or not bool((std_t > 0).all()) or not bool(th.isfinite(std_t).all()):
-            raise ValueError("mean must be finite and std finite and > 0")
-        if self.loc.shape != mean_t.shape:
-            self.loc = mean_t
-            self.std = std_t
-        else:
-            self.loc.copy_(mean_t)
-            self.std.copy_(std_t)
-
-    @property
-    def mean(self) -> th.Tensor:
-        return self.loc
+        self._set_location_scale(mean, std)
 
     def sample(self, n: int, generator: th.Generator | None = None) -> th.Tensor:
         n = check_int("n", n, low=0)
@@ -271,9 +264,6 @@ class DiagonalGaussian(SearchDistribution):
     def log_prob(self, theta: th.Tensor) -> th.Tensor:
         dist = th.distributions.Normal(self.loc, self.std, validate_args=False)
         return dist.log_prob(th.as_tensor(theta, dtype=th.float64)).sum(dim=-1)
-
-    def log_scale(self) -> th.Tensor:
-        return self.std.log()
 
     def entropy_per_param(self) -> float:
         return gaussian_entropy_per_param(self.std.numpy())

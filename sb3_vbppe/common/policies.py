@@ -15,6 +15,8 @@ ensemble average ``u*(x) = (1/M) sum_m pi(x, theta_m)``, the Monte Carlo estimat
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -217,6 +219,16 @@ class ParameterPolicy(BasePolicy):
             )
         self.mean_params.copy_(mean)
         self.ensemble.copy_(ensemble)
+
+    @contextmanager
+    def mean_parameters(self) -> Iterator[None]:
+        """Inside the block, act with the mean parameters ``pi(x, E[theta])`` instead of the ensemble."""
+        saved = self.ensemble_size
+        self.ensemble_size = 0
+        try:
+            yield
+        finally:
+            self.ensemble_size = saved
 
     def _acting_params(self) -> th.Tensor:
         return self.ensemble if self.ensemble_size > 0 else self.mean_params.unsqueeze(0)

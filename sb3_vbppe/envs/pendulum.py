@@ -176,3 +176,20 @@ def make_vec_pendulum(n_envs: int = 676, seed: int | None = None, **kwargs: Any)
     :param kwargs: passed to :class:`VecPendulum`
     """
     return VecPendulum(n_envs, seed=seed, **kwargs)
+
+
+def evaluate_pendulum(model: Any, n_episodes: int = 100, seed: int | None = None) -> np.ndarray:
+    """
+    Returns of ``n_episodes`` complete Pendulum-v1 episodes run at once on a :class:`VecPendulum`, acting with
+    ``model.predict(obs, deterministic=True)`` (a model or a policy).
+
+    :return: the episode returns, shape ``(n_episodes,)``
+    """
+    env = VecPendulum(n_episodes, seed=seed)
+    obs = env.reset()
+    returns = np.zeros(env.num_envs)
+    for _ in range(env.max_episode_steps):
+        action, _ = model.predict(obs, deterministic=True)
+        obs, rewards, _, _ = env.step(action)
+        returns += rewards
+    return returns
