@@ -465,3 +465,16 @@ def test_discrete_observations():
     assert model.policy.obs_dim == 16  # one-hot, as SB3 preprocesses Discrete observations
     model.learn(1, log_interval=None)
     assert model.predict(np.int64(3))[0].shape == ()
+
+
+@pytest.mark.parametrize("n_envs", [4, 8])
+def test_layout_switches_between_grouped_and_per_slot(n_envs):
+    """n_envs a multiple of K with episodes of different lengths: blocks start grouped and break up as episodes end."""
+    env = make_vec_env("CartPole-v1", n_envs=n_envs, seed=2)
+    model = make(EPHERW, env, stats_window_size=10_000)
+    model.learn(1, log_interval=None)
+    recorded = np.array([ep["r"] for ep in model.ep_info_buffer])
+    lengths = np.array([ep["l"] for ep in model.ep_info_buffer])
+    assert len(set(lengths)) > 1
+    for value in model._last_returns.ravel():
+        assert np.any(np.isclose(recorded, value))

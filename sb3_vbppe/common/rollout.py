@@ -113,17 +113,27 @@ class _ParameterLayout:
         self.slot_source = slot_candidates.copy()
         self._rebuild()
 
+    def _groupable(self) -> bool:
+        if self.group <= 1:
+            return False
+        blocks = self.slot_source.reshape(-1, self.group)
+        return bool(np.all(blocks == blocks[:, :1]))
+
     def _rebuild(self) -> None:
-        blocks = self.slot_source.reshape(-1, self.group) if self.group > 1 else None
-        self.grouped = blocks is not None and bool(np.all(blocks == blocks[:, :1]))
-        index = blocks[:, 0] if blocks is not None and self.grouped else self.slot_source
+        self.grouped = self._groupable()
+        index = self.slot_source[:: self.group] if self.grouped else self.slot_source
         self.params = self.candidates[th.as_tensor(index, device=self.candidates.device)]
         self.views: list[tuple[th.Tensor, th.Tensor]] | None = None
 
     def assign(self, slots: np.ndarray, new_candidates: np.ndarray) -> None:
         """Slots ``slots`` now run ``new_candidates``."""
         self.slot_source[slots] = new_candidates
-        self._rebuild()
+        if self.grouped or self._groupable():
+            self._rebuild()  # G rows (or the switch between layouts)
+        else:
+            # Per-slot layout: rewrite just these rows, in place, so the layer views stay valid.
+            device = self.candidates.device
+            self.params[th.as_tensor(slots, device=device)] = self.candidates[th.as_tensor(new_candidates, device=device)]
 
     def forward(self, policy: ParameterPolicy, features: th.Tensor) -> th.Tensor:
         """Network outputs ``(n_envs, action_dim)`` for flat observations ``(n_envs, obs_dim)``, one batched pass."""
