@@ -8,8 +8,9 @@ ESS bound 13, alpha = 1 - 1/D, the reference prior, initial N(0, 1). Episodes ru
     python -m benchmarks.train                      # VBPPE, 1000 iterations (the paper's run), a few minutes
     python -m benchmarks.train --algo ephe_rw --iterations 200 --seed 1
 
-At the end it evaluates, on 100 fresh episodes each, the ensemble policy u* (the paper's evaluation, section II.A)
-and the mean-parameter policy, and saves the model.
+With the default ``--threads 1`` a seed's run is the same, bit for bit, as that seed's VBPPE run of
+``benchmarks/paper.py``. At the end it evaluates, on 100 fresh episodes each, the ensemble policy u* (the paper's
+evaluation, section II.A) and the mean-parameter policy, and saves the model.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import argparse
 import time
 from pathlib import Path
 
+import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_vbppe import EPHERW, VBPPE
@@ -59,7 +61,11 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--print-every", type=int, default=50)
     parser.add_argument("--output", type=Path, default=Path("runs"))
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch threads (1, as benchmarks/paper.py: the same seed gives the same run)"
+    )
     args = parser.parse_args()
+    th.set_num_threads(args.threads)
 
     env = make_vec_pendulum(26 * 26, seed=args.seed)
     model: ParameterExplorationAlgorithm

@@ -10,7 +10,7 @@ TensorBoard with ``-tb``, ``<env>/config.yml``, the saved model):
     python -m benchmarks.zoo enjoy --algo vbppe --env Pendulum-v1 -f logs --no-render -n 1000
 
 The algorithm names are ``vbppe`` and ``ephe_rw``. The zoo steps gymnasium envs through ``DummyVecEnv``
-(about 6.5e4 steps/s for Pendulum here, see benchmarks/results/throughput.md); the paper-scale experiment uses
+(4.8e4-6.5e4 steps/s for 676 Pendulums here, benchmarks/results/); the paper-scale experiment uses
 ``benchmarks/paper.py`` and the vectorised Pendulum instead.
 """
 

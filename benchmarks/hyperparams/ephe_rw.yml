@@ -13,6 +13,7 @@ Pendulum-v1:
   min_std: 0.001
   policy_kwargs: "dict(net_arch=[40, 40], activation_fn=nn.Tanh)"
 
+# Tried, seed 0 (benchmarks/results/zoo.md)
 MountainCarContinuous-v0:
   n_envs: 16
   n_timesteps: !!float 2e6
@@ -25,7 +26,8 @@ MountainCarContinuous-v0:
   min_std: 0.001
   policy_kwargs: "dict(net_arch=[16], activation_fn=nn.Tanh)"
 
-# MuJoCo (pip install -e ".[zoo,mujoco]"): episodes end early on failure, so lengths vary.
+# MuJoCo (pip install -e ".[zoo,mujoco]"); tried, seed 0 (benchmarks/results/zoo.md).
+# InvertedPendulum's episodes end early on failure, so their lengths vary.
 InvertedPendulum-v5:
   n_envs: 8
   n_timesteps: !!float 3e5

@@ -2,7 +2,8 @@
 
 # The paper's experiment (section IV): J = K = 26, MLP 3-40-40-1 tanh, KL bound 0.5, ESS bound 13,
 # alpha = 1 - 1/D, the reference prior, 1000 iterations of 135,200 steps. Through the zoo's DummyVecEnv this is
-# about 35 min per seed on one core; benchmarks/paper.py runs the same settings on the vectorised Pendulum.
+# 35-47 min per seed on one core (benchmarks/results/zoo.md); benchmarks/paper.py runs these settings on the
+# vectorised Pendulum.
 Pendulum-v1:
   n_envs: 676
   n_timesteps: !!float 1.352e8
@@ -15,7 +16,7 @@ Pendulum-v1:
   eq6_scale: 'results'
   policy_kwargs: "dict(net_arch=[40, 40], activation_fn=nn.Tanh)"
 
-# Tried: 60 iterations (see benchmarks/results/zoo.md)
+# Tried, seed 0 (benchmarks/results/zoo.md)
 MountainCarContinuous-v0:
   n_envs: 16
   n_timesteps: !!float 2e6
@@ -27,7 +28,8 @@ MountainCarContinuous-v0:
   init_std: 0.5
   policy_kwargs: "dict(net_arch=[16], activation_fn=nn.Tanh)"
 
-# MuJoCo (pip install -e ".[zoo,mujoco]"): episodes end early on failure, so lengths vary.
+# MuJoCo (pip install -e ".[zoo,mujoco]"); tried, seed 0 (benchmarks/results/zoo.md).
+# InvertedPendulum's episodes end early on failure, so their lengths vary.
 InvertedPendulum-v5:
   n_envs: 8
   n_timesteps: !!float 3e5
