@@ -20,6 +20,7 @@ import sys
 import time
 from abc import abstractmethod
 from collections import deque
+from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -227,7 +228,12 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.n_envs = env.num_envs
         super().set_env(env, force_reset)
 
-    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
         """
         Save the model as of the last completed iteration (a save from inside an iteration, e.g. by a callback,
         stores that state; the partial iteration is repeated on resume). See ``BaseAlgorithm.save``.
