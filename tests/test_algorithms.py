@@ -403,12 +403,15 @@ def test_too_many_envs():
         make(VBPPE, DummyVecEnv([lambda: gym.make("Pendulum-v1")] * 17))
 
 
-def test_batched_forward_matches_torch_network():
-    model = make(VBPPE, policy_kwargs=dict(net_arch=[5, 6]))
+@pytest.mark.parametrize("activation_fn", [th.nn.Tanh, th.nn.ReLU, th.nn.ELU])
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "CartPole-v1"])
+def test_batched_forward_matches_torch_network(activation_fn, env_id):
+    """numpy in-place activations (Tanh, ReLU), torch ones (ELU), with and without the output squash."""
+    model = make(VBPPE, env_id, policy_kwargs=dict(net_arch=[5, 6], activation_fn=activation_fn))
     policy = model.policy
     assert policy.n_params == sum(p.numel() for p in policy.make_network().parameters())
     thetas = th.randn(3, policy.n_params)
-    obs = th.randn(3, 4, 3)
+    obs = th.randn(3, 4, policy.obs_dim)
     out = policy.forward_batched(thetas, obs)
     for g in range(3):
         with th.no_grad():

@@ -175,7 +175,8 @@ class ParameterPolicy(BasePolicy):
             array = hidden.numpy()
             numpy_fn(array, array)
             return hidden
-        return self.activation(hidden) if activation_fn is self.activation_fn else activation_fn()(hidden)
+        # Only the hidden activation and the output squash (tanh) come here.
+        return self.activation(hidden) if activation_fn is self.activation_fn else th.tanh(hidden)
 
     def make_network(self, theta: th.Tensor | np.ndarray | None = None) -> nn.Sequential:
         """
