@@ -256,3 +256,28 @@ def test_property_scale_equivariance_alpha_one(problem, s):
     if reward_scale > MIN_REWARD_SCALE:  # below it (and for reward-free problems) beta is the documented cap
         assert b.beta == pytest.approx(a.beta / s, rel=1e-6)
     np.testing.assert_allclose(b.weights, a.weights, atol=1e-6)
+
+
+def test_c1_line_search_stops_at_the_first_ess_violation():
+    """Along beta*(c1) the ESS can dip below its bound and recover (here v = 0, alpha < 1): c1 stops at the dip."""
+    r = np.array([-4.109, -3.2836, -1.0435, 3.8952, -1.1565, 4.277])
+    v = np.zeros(6)
+    logp = np.array([5.2098, -15.3742, 0.8991, -5.8082, -13.0351, 13.2543])
+    alpha, kl_bound, ess_bound = 0.8, 2.0, 1.2833
+
+    def ess(beta):
+        w = independent_weights(beta, r, v, logp, alpha)
+        return 1 / np.sum(w**2)
+
+    beta_zero = optimize.brentq(lambda b: first_order_lhs(b, r, v, logp, alpha), 1e-6, 1e3)
+    beta_kl = optimize.brentq(lambda b: first_order_lhs(b, r, v, logp, alpha) - alpha * kl_bound, 1e-6, 1e3)
+    path = np.geomspace(beta_zero, beta_kl, 2001)
+    along = np.array([ess(b) for b in path])
+    assert along[0] >= ess_bound and along[-1] >= ess_bound and along.min() < ess_bound  # a dip, then recovery
+
+    sol = solve_temperature(r, v, logp, alpha=alpha, kl_bound=kl_bound, ess_bound=ess_bound)
+    first_crossing = path[np.argmax(along < ess_bound)]
+    assert sol.status == "ess" and sol.c1 < kl_bound
+    assert sol.ess >= ess_bound and sol.ess == pytest.approx(ess_bound, rel=1e-6)
+    assert beta_zero <= sol.beta <= first_crossing
+    assert sol.beta == pytest.approx(first_crossing, rel=5e-3)
