@@ -293,3 +293,10 @@ def test_callback_stop_mid_iteration_then_exact_resume(tmp_path):
         assert th.equal(value, resumed.get_parameters()["search_distribution"][key])
     assert th.equal(straight.policy.ensemble, resumed.policy.ensemble)
     assert resumed.num_timesteps == straight.num_timesteps
+
+
+def test_learn_without_env_says_so(tmp_path):
+    VBPPE("MlpPolicy", "Pendulum-v1", **SMALL).save(tmp_path / "m.zip")
+    model = VBPPE.load(tmp_path / "m.zip")
+    with pytest.raises(ValueError, match="no env to learn from"):
+        model.learn(100)

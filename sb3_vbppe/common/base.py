@@ -402,6 +402,10 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         :param progress_bar: show a progress bar (tqdm and rich)
         :return: the trained model
         """
+        if self.env is None:
+            raise ValueError(
+                "this model has no env to learn from: pass one at construction, to load(path, env=...), or to set_env(env)"
+            )
         if log_interval is not None:
             check_int("log_interval", log_interval, low=1)
         check_int("total_timesteps", total_timesteps, low=0)
