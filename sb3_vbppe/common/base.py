@@ -189,12 +189,9 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.set_random_seed(self.seed)
         if self.env is not None:
             self._check_n_envs(self.env)
-        policy_kwargs = dict(self.policy_kwargs)
-        policy_kwargs.setdefault("ensemble_size", self.ensemble_size)
-        if policy_kwargs["ensemble_size"] != self.ensemble_size:
+        if self.policy_kwargs.get("ensemble_size", self.ensemble_size) != self.ensemble_size:
             raise ValueError("set ensemble_size on the algorithm, not in policy_kwargs")
-        self.policy = self.policy_class(self.observation_space, self.action_space, **policy_kwargs)  # type: ignore[assignment]
-        self.policy = self.policy.to(self.device)
+        self._make_policy()
         n_params = self.policy.n_params
         #: the entropy coefficient actually used
         self.alpha_ = 1.0 - 1.0 / n_params if self.alpha is None else float(self.alpha)
@@ -202,8 +199,13 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.ess_bound = max(1.0, float(self.ess_fraction) * self.population_size)
         self.rng = GeneratorState(self.seed)
         self.search_distribution = self._make_search_distribution(n_params)
-        self._draw_acting_ensemble()
+        self._draw_acting_ensemble(self.rng.generator)
         self.rng.commit()
+
+    def _make_policy(self) -> None:
+        """Build the policy (``policy_kwargs`` plus this algorithm's ``ensemble_size``) on ``self.device``."""
+        policy_kwargs = dict(self.policy_kwargs, ensemble_size=self.ensemble_size)
+        self.policy = self.policy_class(self.observation_space, self.action_space, **policy_kwargs).to(self.device)  # type: ignore[assignment]
 
     @abstractmethod
     def _make_search_distribution(self, n_params: int) -> SearchDistribution:
@@ -247,15 +249,15 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
 
     # --- one iteration ----------------------------------------------------------------------------------------------
 
-    def _draw_acting_ensemble(self) -> None:
-        ensemble = self.search_distribution.sample(self.ensemble_size, self.rng.generator)
+    def _draw_acting_ensemble(self, generator: th.Generator) -> None:
+        """Store the distribution's location and ``ensemble_size`` fresh draws from it in the policy."""
+        ensemble = self.search_distribution.sample(self.ensemble_size, generator)
         self.policy.set_acting_params(self.search_distribution.mean.float(), ensemble.float())
 
     def _snapshot(self) -> dict[str, Any]:
         return dict(
             distribution={k: v.clone() for k, v in self.search_distribution.state_dict().items()},
             policy={k: v.clone() for k, v in self.policy.state_dict().items()},
-            num_timesteps=self.num_timesteps,
             n_updates=self._n_updates,
             last=(self._last_solution, self._last_reward_estimate, self._last_returns),
         )
@@ -264,7 +266,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.search_distribution.load_state_dict(snapshot["distribution"])
         self.policy.load_state_dict(snapshot["policy"])
         self.rng.rollback()
-        self.num_timesteps = snapshot["num_timesteps"]
+        self.num_timesteps = self._committed_num_timesteps  # an iteration starts where the last one was committed
         self._n_updates = snapshot["n_updates"]
         self._last_solution, self._last_reward_estimate, self._last_returns = snapshot["last"]
 
@@ -307,7 +309,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         solution = solve_temperature(r_tilde, v_tilde, log_prob, self.alpha_, self.kl_bound, self.ess_bound)
         # Line 13: update p(theta) with w = J * w_tilde (eq. 6), then draw the acting ensemble.
         self.search_distribution.update(theta.numpy(), self.population_size * solution.weights)
-        self._draw_acting_ensemble()
+        self._draw_acting_ensemble(generator)
 
         self._n_updates += 1
         self._last_solution = solution
@@ -336,13 +338,10 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         continues exactly as it would have; ``ensemble_size=0`` acts with the mean parameters.
         """
         self.ensemble_size = check_int("ensemble_size", ensemble_size, low=0)
-        policy_kwargs = dict(self.policy_kwargs, ensemble_size=self.ensemble_size)
-        self.policy = self.policy_class(self.observation_space, self.action_space, **policy_kwargs).to(self.device)  # type: ignore[assignment]
+        self._make_policy()
         side = th.Generator()
         side.set_state(self.rng.generator.get_state())
-        derived = th.Generator().manual_seed(int(th.randint(0, 2**62, (1,), generator=side)))
-        ensemble = self.search_distribution.sample(self.ensemble_size, derived)
-        self.policy.set_acting_params(self.search_distribution.mean.float(), ensemble.float())
+        self._draw_acting_ensemble(th.Generator().manual_seed(int(th.randint(0, 2**62, (1,), generator=side))))
 
     @classmethod
     def load(  # type: ignore[override]

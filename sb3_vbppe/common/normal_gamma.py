@@ -17,7 +17,7 @@ from typing import Literal
 
 import numpy as np
 
-from sb3_vbppe.common.validation import check_real
+from sb3_vbppe.common.validation import check_array, check_real
 
 #: How the Student-t scale of eq. (6) is read (``../shared/ALGORITHM.md`` section 3).
 #:
@@ -134,15 +134,17 @@ def normal_gamma_posterior(
     )
 
 
-def _check_matrix(name: str, value: np.ndarray) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float64)
-    if array.ndim != 2:
-        raise ValueError(f"{name} must be a 2-D array, got shape {array.shape}")
-    if array.size == 0:
-        raise ValueError(f"{name} must not be empty, got shape {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite; it holds NaN or inf")
-    return array
+def check_episodes_for_prior(prior: NormalGammaPrior, n_episodes: int, name: str = "K") -> None:
+    """
+    Raise a ``ValueError`` naming ``name`` unless ``alpha0 + K/2 > 1``, which eq. (8)'s variance of the mean needs
+    (``K >= 4`` with the paper's ``alpha0 = -1/2``).
+    """
+    if prior.alpha0 + 0.5 * n_episodes <= 1.0:
+        raise ValueError(
+            f"{name}={n_episodes} is too small for the prior: alpha0 + K/2 = {prior.alpha0 + 0.5 * n_episodes} must be > 1 "
+            f"for a finite variance of the mean (eq. 8); use {name} >= {math.floor(2.0 * (1.0 - prior.alpha0)) + 1} "
+            f"or a larger alpha0"
+        )
 
 
 def mean_reward_posterior(returns: np.ndarray, prior: NormalGammaPrior = NormalGammaPrior()) -> tuple[np.ndarray, np.ndarray]:
@@ -157,14 +159,8 @@ def mean_reward_posterior(returns: np.ndarray, prior: NormalGammaPrior = NormalG
     :param prior: the Normal-Gamma prior of the mean return
     :return: ``(r_tilde, v_tilde)``, each of shape ``(J,)``
     """
-    returns = _check_matrix("returns", returns)
-    n_episodes = returns.shape[1]
-    alpha_k = prior.alpha0 + 0.5 * n_episodes
-    if alpha_k <= 1.0:
-        raise ValueError(
-            f"alpha0 + K/2 must be > 1 for a finite variance of the mean (eq. 8); got alpha0={prior.alpha0}, K={n_episodes}: "
-            f"use at least K={math.floor(2.0 * (1.0 - prior.alpha0)) + 1} episodes per candidate or a larger alpha0"
-        )
+    returns = check_array("returns", returns, ndim=2)
+    check_episodes_for_prior(prior, returns.shape[1])
     post = normal_gamma_posterior(returns, prior=prior, axis=1)
     v_tilde = post.beta / ((post.alpha - 1.0) * post.kappa)
     return post.mu, v_tilde
@@ -215,7 +211,7 @@ def weighted_parameter_posterior(
     """
     if eq6_scale not in EQ6_SCALES:
         raise ValueError(f"eq6_scale must be one of {EQ6_SCALES}, got {eq6_scale!r}")
-    samples = _check_matrix("samples", samples)
+    samples = check_array("samples", samples, ndim=2)
     w = check_weights(weights, samples.shape[0])
     post = normal_gamma_posterior(samples, w, prior, axis=0)
     alpha_j = float(post.alpha[0])
@@ -247,7 +243,7 @@ def weighted_gaussian_mle(samples: np.ndarray, weights: np.ndarray, min_std: flo
     :return: ``(mean, std)``, each of shape ``(D,)``
     """
     min_std = check_real("min_std", min_std, low=0.0)
-    samples = _check_matrix("samples", samples)
+    samples = check_array("samples", samples, ndim=2)
     w = check_weights(weights, samples.shape[0])
     w = w / w.sum()
     mean = w @ samples

@@ -30,7 +30,7 @@ from typing import Literal
 
 import numpy as np
 
-from sb3_vbppe.common.validation import check_real
+from sb3_vbppe.common.validation import check_array, check_real
 
 #: ``beta`` is searched in ``[BETA_RANGE**-1, BETA_RANGE] / s``, where ``s`` is the scale of the rewards (the larger of
 #: ``max(r) - min(r)`` and ``sqrt(mean(v))``; 1 when both are 0). At ``beta s = 1e-12`` the weights are uniform to machine
@@ -84,17 +84,6 @@ class TemperatureSolution:
     objective: float
     c2: float
     status: SolveStatus
-
-
-def _check_vector(name: str, value: np.ndarray, n: int | None = None) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float64)
-    if array.ndim != 1:
-        raise ValueError(f"{name} must be a 1-D array, got shape {array.shape}")
-    if n is not None and array.shape[0] != n:
-        raise ValueError(f"{name} must have shape ({n},), got {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite; it holds NaN or inf")
-    return array
 
 
 def _softmax(h: np.ndarray) -> np.ndarray:
@@ -159,14 +148,14 @@ def solve_temperature(
     :param ess_bound: ``delta_ESS`` in ``[1, J]``, the lower bound on the ESS (the paper: ``J / 2``)
     :return: the :class:`TemperatureSolution`
     """
-    r = _check_vector("r_tilde", r_tilde)
+    r = check_array("r_tilde", r_tilde, ndim=1)
     n = r.shape[0]
     if n < 2:
         raise ValueError(f"at least 2 candidates are needed, got {n}")
-    v = _check_vector("v_tilde", v_tilde, n)
+    v = check_array("v_tilde", v_tilde, ndim=1, length=n)
     if np.any(v < 0.0):
         raise ValueError(f"v_tilde must be >= 0, got min {v.min()}")
-    logp = _check_vector("log_prob", log_prob, n)
+    logp = check_array("log_prob", log_prob, ndim=1, length=n)
     alpha = check_real("alpha", alpha, 0.0, 1.0)
     kl_bound = check_real("kl_bound", kl_bound, low=0.0, low_inclusive=False)
     ess_bound = check_real("ess_bound", ess_bound, 1.0, float(n))

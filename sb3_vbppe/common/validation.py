@@ -52,3 +52,22 @@ def check_int(name: str, value: object, low: int | None = None, high: int | None
         right = "inf" if high is None else str(high)
         raise ValueError(f"{name} must be an integer in [{left}, {right}], got {result}")
     return result
+
+
+def check_array(name: str, value: object, ndim: int, length: int | None = None) -> np.ndarray:
+    """
+    Check that ``value`` is a non-empty finite float64 array with ``ndim`` dimensions (and, if given, ``length``
+    entries along the first axis), and return it.
+
+    :raises ValueError: naming ``name``, on the wrong shape, an empty array, or NaN / inf
+    """
+    array = np.asarray(value, dtype=np.float64)
+    if array.ndim != ndim:
+        raise ValueError(f"{name} must be a {ndim}-D array, got shape {array.shape}")
+    if array.size == 0:
+        raise ValueError(f"{name} must not be empty, got shape {array.shape}")
+    if length is not None and array.shape[0] != length:
+        raise ValueError(f"{name} must have {length} entries along its first axis, got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite; it holds NaN or inf")
+    return array

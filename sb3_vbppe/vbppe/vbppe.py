@@ -13,7 +13,13 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.common.distributions import DiagonalStudentT, SearchDistribution
-from sb3_vbppe.common.normal_gamma import EQ6_SCALES, Eq6Scale, NormalGammaPrior, mean_reward_posterior
+from sb3_vbppe.common.normal_gamma import (
+    EQ6_SCALES,
+    Eq6Scale,
+    NormalGammaPrior,
+    check_episodes_for_prior,
+    mean_reward_posterior,
+)
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, MlpPolicy, ParameterPolicy
 
 SelfVBPPE = TypeVar("SelfVBPPE", bound="VBPPE")
@@ -113,12 +119,7 @@ class VBPPE(ParameterExplorationAlgorithm):
             raise TypeError(f"prior must be a NormalGammaPrior, a dict of its fields or None, got {type(self.prior).__name__}")
         if self.eq6_scale not in EQ6_SCALES:
             raise ValueError(f"eq6_scale must be one of {EQ6_SCALES}, got {self.eq6_scale!r}")
-        alpha_k = self.prior.alpha0 + 0.5 * self.n_eval_episodes
-        if alpha_k <= 1.0:
-            raise ValueError(
-                f"n_eval_episodes={self.n_eval_episodes} is too small for the prior: alpha0 + K/2 = {alpha_k} must be > 1 "
-                f"(eq. 8); use n_eval_episodes >= {math.floor(2.0 * (1.0 - self.prior.alpha0)) + 1}"
-            )
+        check_episodes_for_prior(self.prior, self.n_eval_episodes, name="n_eval_episodes")
         if self.prior.alpha0 + 0.5 * self.population_size <= 0.0:
             raise ValueError(f"population_size={self.population_size} is too small for the prior: alpha0 + J/2 must be > 0")
 
