@@ -38,13 +38,14 @@ def distribution_state(model):
     return {k: v.clone() for k, v in model.search_distribution.state_dict().items()}
 
 
-def assert_same_state(a, b):
+def assert_same_state(a, b, repeated_steps=0):
+    """Same search state; ``b``'s step counter is ahead by the steps of a repeated partial iteration."""
     for key in ("search_distribution", "policy", "rng"):
         sa, sb = a.get_parameters()[key], b.get_parameters()[key]
         assert sa.keys() == sb.keys()
         for name in sa:
             assert th.equal(sa[name], sb[name]), f"{key}.{name} differs"
-    assert a.num_timesteps == b.num_timesteps
+    assert a.num_timesteps + repeated_steps == b.num_timesteps
     assert a._n_updates == b._n_updates
 
 
@@ -147,9 +148,10 @@ def test_checkpoint_mid_iteration_resumes_exactly(algo, tmp_path):
     assert_same_state(straight, model)
 
     resumed = algo.load(tmp_path / "ckpt_4000_steps.zip", env=make_vec_env("Pendulum-v1", n_envs=4, seed=0))
-    assert resumed._n_updates == 1 and resumed.num_timesteps == PENDULUM_ITER_STEPS
+    # The committed search state of iteration 1 with the true step count (the file's name)
+    assert resumed._n_updates == 1 and resumed.num_timesteps == 4000
     resumed.learn(2 * PENDULUM_ITER_STEPS, reset_num_timesteps=False, log_interval=None)
-    assert_same_state(straight, resumed)
+    assert_same_state(straight, resumed, repeated_steps=4000 - PENDULUM_ITER_STEPS)
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -174,7 +176,7 @@ def test_callback_stops_at_first_step(algo, stop_value):
     before = distribution_state(model)
     model.learn(10 * PENDULUM_ITER_STEPS, callback=stop, log_interval=None)
     assert len(calls) == 1
-    assert model._n_updates == 0 and model.num_timesteps == 0
+    assert model._n_updates == 0 and model.num_timesteps == 1  # the one step taken (one env)
     for name, value in distribution_state(model).items():
         assert th.equal(value, before[name])
 
@@ -453,14 +455,14 @@ def test_keyboard_interrupt_mid_iteration_then_exact_resume(tmp_path):
     model = make(VBPPE, make_vec_env("Pendulum-v1", n_envs=4, seed=0))
     with pytest.raises(KeyboardInterrupt):
         model.learn(3 * PENDULUM_ITER_STEPS, callback=interrupt, log_interval=None)
-    assert model._n_updates == 1 and model.num_timesteps == PENDULUM_ITER_STEPS
+    assert model._n_updates == 1 and model.num_timesteps == 4 * 1000  # every step taken, the interrupted ones too
     model.save(tmp_path / "interrupted.zip")
     resumed = VBPPE.load(tmp_path / "interrupted.zip", env=make_vec_env("Pendulum-v1", n_envs=4, seed=0))
     resumed.learn(2 * PENDULUM_ITER_STEPS, reset_num_timesteps=False, log_interval=None)
-    assert_same_state(straight, resumed)
+    assert_same_state(straight, resumed, repeated_steps=4000 - PENDULUM_ITER_STEPS)
     # The interrupted model itself can also just continue.
     model.learn(2 * PENDULUM_ITER_STEPS, reset_num_timesteps=False, log_interval=None)
-    assert_same_state(straight, model)
+    assert_same_state(straight, model, repeated_steps=4000 - PENDULUM_ITER_STEPS)
 
 
 def test_discrete_observations():

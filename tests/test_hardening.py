@@ -147,7 +147,8 @@ def test_nan_or_inf_reward_stops_cleanly(algo, tmp_path):
             model.learn(320 * 5, reset_num_timesteps=False, log_interval=None)
         after = state_of(model)
         assert all(th.equal(before[k], after[k]) for k in before)
-        assert model._n_updates == 1 and model.num_timesteps == steps
+        # The search state is that of iteration 1; the steps of the failed iteration 2 were taken and are counted.
+        assert model._n_updates == 1 and model.num_timesteps == steps + 320
         model.save(tmp_path / "still_fine.zip")  # nothing was lost
 
 
@@ -285,14 +286,14 @@ def test_callback_stop_mid_iteration_then_exact_resume(tmp_path):
 
     model = VBPPE("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=4, seed=0), **SMALL)
     model.learn(3 * 3200, callback=stop_in_second_iteration, log_interval=None)
-    assert model._n_updates == 1 and model.num_timesteps == 3200
+    assert model._n_updates == 1 and model.num_timesteps == 4000  # 1000 VecEnv steps of 4 envs
     model.save(tmp_path / "stopped.zip")
     resumed = VBPPE.load(tmp_path / "stopped.zip", env=make_vec_env("Pendulum-v1", n_envs=4, seed=0))
     resumed.learn(2 * 3200, reset_num_timesteps=False, log_interval=None)
     for key, value in straight.get_parameters()["search_distribution"].items():
         assert th.equal(value, resumed.get_parameters()["search_distribution"][key])
     assert th.equal(straight.policy.ensemble, resumed.policy.ensemble)
-    assert resumed.num_timesteps == straight.num_timesteps
+    assert resumed.num_timesteps == straight.num_timesteps + 800  # the repeated part of iteration 2
 
 
 def test_learn_without_env_says_so(tmp_path):

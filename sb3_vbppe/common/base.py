@@ -7,9 +7,13 @@ episodes (:func:`~sb3_vbppe.common.rollout.evaluate_population`), estimate each 
 distribution), solve for ``beta`` and ``c1`` (:func:`~sb3_vbppe.common.temperature.solve_temperature`), update the
 search distribution with weights ``w = J * w_tilde`` and draw a new acting ensemble.
 
-An iteration is atomic: a callback that stops training, a KeyboardInterrupt or an error during it leaves the model
-exactly as it was after the last completed iteration, and a save made during it (e.g. by ``CheckpointCallback``)
-stores that state, so resuming from it repeats the interrupted iteration exactly.
+An iteration is atomic for the search: a callback that stops training, a KeyboardInterrupt or an error during it
+leaves the search state (distribution, generator, acting ensemble, iteration count) exactly as it was after the last
+completed iteration, and a save made during it (e.g. by ``CheckpointCallback``) stores that state, so resuming from it
+repeats the interrupted iteration exactly. ``num_timesteps`` is SB3's: the number of environment steps taken, stopped
+iterations included (as SB3's on-policy algorithms keep the steps of a discarded rollout). The repeated iteration's
+steps are taken again and counted again, so a resumed run's counter is ahead of an uninterrupted one's by the steps
+of the partial iteration.
 """
 
 from __future__ import annotations
@@ -154,8 +158,6 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self._algorithm = type(self).__name__
         #: iterations completed (one per update of the search distribution)
         self._n_updates = 0
-        #: ``num_timesteps`` at the end of the last completed iteration (what a save stores)
-        self._committed_num_timesteps = 0
         self._last_solution: TemperatureSolution | None = None
         self._last_reward_estimate: tuple[np.ndarray, np.ndarray] | None = None
         #: raw episode returns ``(J, K)`` of the last completed iteration
@@ -237,15 +239,11 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         include: Iterable[str] | None = None,
     ) -> None:
         """
-        Save the model as of the last completed iteration (a save from inside an iteration, e.g. by a callback,
-        stores that state; the partial iteration is repeated on resume). See ``BaseAlgorithm.save``.
+        Save the search state of the last completed iteration with the true step count: a save from inside an
+        iteration (e.g. by ``CheckpointCallback``) stores the committed search state and ``num_timesteps`` as of the
+        save, and a run loaded from it repeats the partial iteration exactly. See ``BaseAlgorithm.save``.
         """
-        live_num_timesteps = self.num_timesteps
-        self.num_timesteps = self._committed_num_timesteps
-        try:
-            super().save(path, exclude=exclude, include=include)
-        finally:
-            self.num_timesteps = live_num_timesteps
+        super().save(path, exclude=exclude, include=include)
 
     # --- one iteration ----------------------------------------------------------------------------------------------
 
@@ -265,8 +263,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     def _restore(self, snapshot: dict[str, Any]) -> None:
         self.search_distribution.load_state_dict(snapshot["distribution"])
         self.policy.load_state_dict(snapshot["policy"])
-        self.rng.rollback()
-        self.num_timesteps = self._committed_num_timesteps  # an iteration starts where the last one was committed
+        self.rng.rollback()  # num_timesteps is not rolled back: the steps were taken
         self._n_updates = snapshot["n_updates"]
         self._last_solution, self._last_reward_estimate, self._last_returns = snapshot["last"]
 
@@ -283,7 +280,6 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             self._restore(snapshot)
             return False
         self.rng.commit()
-        self._committed_num_timesteps = self.num_timesteps
         return True
 
     def _iterate(self, callback: BaseCallback) -> bool:
@@ -411,8 +407,6 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
-        if reset_num_timesteps:
-            self._committed_num_timesteps = self.num_timesteps
         callback.on_training_start(locals(), globals())
         assert self.env is not None
 
