@@ -6,7 +6,8 @@ KL bound 0.5, ESS bound 13, the paper's Normal-Gamma prior, initial N(0, 1): all
 Runs:
 
 * ``vbppe``: VBPPE with the default scale reading of eq. (6) (``eq6_scale="results"``), 10 seeds;
-* ``ephe_rw``: EPHE-RW with ``min_std=1e-3`` (the paper's baseline, ALGORITHM.md section 3), 10 seeds;
+* ``ephe_rw``: EPHE-RW with ``min_std=1e-3`` (the paper's baseline, docs/algorithm.md, "EPHE-RW and its std floor"),
+  10 seeds;
 * ``vbppe_printed``: VBPPE with the printed eq. (6) (``eq6_scale="printed"``), 3 seeds, as an ablation.
 
 Every ``--eval-every`` iterations the distribution is evaluated on 100 fresh episodes with the ensemble policy u*

@@ -1,7 +1,10 @@
 """Packaging promises: version, public names, and the README's test command being the one CI runs."""
 
 import re
+import subprocess
 from pathlib import Path
+
+import pytest
 
 import sb3_vbppe
 import sb3_vbppe.common
@@ -30,3 +33,55 @@ def test_readme_test_command_is_what_ci_runs():
     # CI installs the same things, in the same order, as the README's command.
     for step in test_commands[0].split("&&")[:-1]:
         assert step.strip() in ci_lines or step.strip().startswith("python3 -m venv")
+
+
+def _tracked_text_files() -> dict[str, str]:
+    """Path -> text of every file git tracks that exists and is text (binary files such as the figures are skipped)."""
+    try:
+        listing = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        pytest.skip("not a git checkout")
+    texts = {}
+    for name in listing.decode().split("\0"):
+        path = ROOT / name
+        if not name or not path.is_file():
+            continue
+        data = path.read_bytes()
+        if b"\0" in data:
+            continue
+        try:
+            texts[name] = data.decode("utf-8")
+        except UnicodeDecodeError:
+            continue
+    # This file spells the patterns it looks for; it is checked by reading, not by itself.
+    texts.pop(Path(__file__).resolve().relative_to(ROOT).as_posix(), None)
+    return texts
+
+
+def test_no_tracked_file_points_outside_the_repository():
+    """Everything the repository cites must be in it: no notes beside the checkout, no absolute paths of a machine."""
+    outside = ["." + "./shared", "ALGORITHM" + ".md", "/" + "work/"]
+    hits = [
+        f"{name}:{number}: {line.strip()}"
+        for name, text in _tracked_text_files().items()
+        for number, line in enumerate(text.splitlines(), start=1)
+        if any(pattern in line for pattern in outside)
+    ]
+    assert not hits, "references outside the repository:\n" + "\n".join(hits)
+
+
+def test_readme_links_the_reading_of_the_paper_and_its_sections_exist():
+    """README links docs/algorithm.md; every section of it that a tracked file names (by title or number) exists."""
+    doc = ROOT / "docs" / "algorithm.md"
+    assert doc.is_file()
+    assert "](docs/algorithm.md)" in (ROOT / "README.md").read_text()
+    headings = re.findall(r"^#{2,3} (\d+(?:\.\d+)?)\.? (.+)$", doc.read_text(), flags=re.MULTILINE)
+    numbers = {number for number, _ in headings}
+    titles = {title.strip() for _, title in headings}
+    unresolved = []
+    for name, text in _tracked_text_files().items():
+        flat = " ".join(text.split())
+        for first, second in re.findall(r'docs/algorithm\.md[^"]{0,40}?"([^"]+)"(?: and "([^"]+)")?', flat):
+            unresolved += [f"{name}: {title!r}" for title in (first, second) if title and title not in titles]
+        unresolved += [f"{name}: §{n}" for n in re.findall(r"docs/algorithm\.md §(\d+(?:\.\d+)?)", flat) if n not in numbers]
+    assert not unresolved, "sections of docs/algorithm.md that do not exist:\n" + "\n".join(unresolved)

@@ -19,7 +19,7 @@ import numpy as np
 
 from sb3_vbppe.common.validation import check_array, check_real
 
-#: How the Student-t scale of eq. (6) is read (``../shared/ALGORITHM.md`` section 3).
+#: How the Student-t scale of eq. (6) is read (``docs/algorithm.md``, section "Updating the search distribution (eq. 6)").
 #:
 #: * ``"results"`` (default): ``scale**2 = beta_J / alpha_J``, the reading that reproduces the paper's figures and tables.
 #: * ``"printed"``: ``scale**2 = beta_J * (kappa_J + 1) / (alpha_J * kappa_J)``, the textbook posterior predictive
@@ -198,7 +198,7 @@ def weighted_parameter_posterior(
 
     * ``eq6_scale="results"`` (default): ``scale**2 = beta_J / alpha_J``. With the reference prior and equal weights this
       is ``t_{J-1}(mean, s**2)``, ``s**2`` the unbiased sample variance. This is the reading that reproduces the
-      paper's results (``../shared/ALGORITHM.md`` section 3).
+      paper's results (``docs/algorithm.md``, section "Updating the search distribution (eq. 6)").
     * ``eq6_scale="printed"``: ``scale**2 = beta_J (kappa_J + 1) / (alpha_J kappa_J)``, the posterior predictive as
       printed; ``t_{J-1}(mean, s**2 (1 + 1/J))`` in the same limit.
 

@@ -1,8 +1,9 @@
 """
 The inverse temperature ``beta`` and the KL budget ``c1`` (paper eqs. 10-14, Algorithm 1 line 11).
 
-Notation (``../shared/ALGORITHM.md`` sections 1, 2): for candidates ``j = 1..J`` with posterior mean return ``r_j``,
-variance of the mean ``v_j`` and log-density ``log p_j`` under the sampling distribution,
+Notation (``docs/algorithm.md``, sections "Notation" and "One iteration (Algorithm 1)"): for candidates ``j = 1..J``
+with posterior mean return ``r_j``, variance of the mean ``v_j`` and log-density ``log p_j`` under the sampling
+distribution,
 
 * ``H_j(beta) = beta r_j + beta**2 / 2 v_j - (1 - alpha) log p_j``                         (eq. 11, flat prior phi)
 * ``c2 = mean_j log p_j``                                                                  (eq. 13)
@@ -14,11 +15,11 @@ condition ``L(beta) = alpha c1`` with
 
     ``L(beta) = KL(w_tilde || uniform) + beta**2 / 2 sum_j w_tilde_j v_j + (1 - alpha) (sum_j w_tilde_j log p_j - c2)``
 
-which increases with ``beta``. The constraints of eq. (14), as resolved by ALGORITHM.md, are
-``c1 <= kl_bound`` and ``ESS >= ess_bound``: ``c1`` grows from 0 towards ``kl_bound`` and stops at the first point
-where the ESS bound would be broken. Because ``beta*(c1)`` is increasing, that line search over ``c1`` is a search over
-``beta`` between ``beta*(0)`` and ``beta*(kl_bound)``: both ends are bisections on ``log beta``, the first violation is
-found by a short scan along the path and pinned by another bisection.
+which increases with ``beta``. The constraints of eq. (14), as ``docs/algorithm.md`` reads them (section "Temperature
+and KL budget (eqs. 9-14)"), are ``c1 <= kl_bound`` and ``ESS >= ess_bound``: ``c1`` grows from 0 towards ``kl_bound``
+and stops at the first point where the ESS bound would be broken. Because ``beta*(c1)`` is increasing, that line
+search over ``c1`` is a search over ``beta`` between ``beta*(0)`` and ``beta*(kl_bound)``: both ends are bisections on
+``log beta``, the first violation is found by a short scan along the path and pinned by another bisection.
 """
 
 from __future__ import annotations
@@ -130,10 +131,12 @@ def solve_temperature(
     ess_bound: float,
 ) -> TemperatureSolution:
     """
-    Choose ``beta`` and ``c1`` (eq. 14 as resolved in ``../shared/ALGORITHM.md`` section 2) and return the weights.
+    Choose ``beta`` and ``c1`` (eq. 14 as read in ``docs/algorithm.md``, section "Temperature and KL budget
+    (eqs. 9-14)") and return the weights.
 
-    ``c1`` is the largest value in ``[0, kl_bound]`` whose minimiser ``beta*(c1)`` of ``F`` keeps ``ESS >= ess_bound``;
-    if already ``c1 = 0`` breaks the ESS bound, ``c1 = 0`` is used. With ``alpha = 1`` and ``v_tilde = 0`` this is
+    ``c1`` is the largest value in ``[0, kl_bound]`` such that the minimiser ``beta*(c1')`` of ``F`` keeps
+    ``ESS >= ess_bound`` for every ``c1'`` in ``[0, c1]`` (the first violation stops the line search); if already
+    ``c1 = 0`` breaks the ESS bound, ``c1 = 0`` is used. With ``alpha = 1`` and ``v_tilde = 0`` this is
     the episodic REPS dual with KL bound ``kl_bound``. With ``alpha = 0``, ``F`` does not depend on ``c1`` (there is no
     KL term): ``beta = beta*(0)`` and ``c1`` is reported as ``kl_bound`` if the ESS bound holds, else 0.
 
