@@ -1,76 +1,289 @@
-"""rl-baselines3-zoo integration, end to end on a tiny budget: train, the zoo's log layout, enjoy."""
+"""
+rl-baselines3-zoo integration (``python -m sb3_vbppe.zoo``), end to end on tiny budgets: train, the zoo's log layout,
+enjoy, the plots, the shipped hyperparameter files found without ``-conf``, and the hyperparameter search.
+"""
 
+import pytest
+
+# The `zoo` extra (CI installs it); checked before anything that comes with it (yaml, optuna) is imported.
+pytest.importorskip("rl_zoo3", reason='rl_zoo3 is not installed (pip install -e ".[zoo]")')
+
+import importlib
+import importlib.resources
 import importlib.util
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
+import optuna
 import yaml
+from stable_baselines3.common.env_util import make_vec_env
+from torch import nn
 
-pytest.importorskip("rl_zoo3")  # the `zoo` extra; CI installs it
+from sb3_vbppe.zoo import ZOO_ALGOS, hyperparams_file, packaged_config_algo, register
+from sb3_vbppe.zoo.callbacks import IterationTrialEvalCallback
+from sb3_vbppe.zoo.samplers import (
+    ACTIVATION_FN,
+    CONVERTERS,
+    MAX_EVAL_EPISODES,
+    NET_ARCHS,
+    POPULATION_SIZE_RANGE,
+    SAMPLERS,
+    VBPPE_MIN_EVAL_EPISODES,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 MUJOCO_ENTRIES = {"InvertedPendulum-v5", "Swimmer-v5"}
+ALGOS = ["vbppe", "ephe_rw"]
+TINY = {
+    "Pendulum-v1": {
+        "n_envs": 4,
+        "n_timesteps": 6400,
+        "policy": "MlpPolicy",
+        "population_size": 4,
+        "n_eval_episodes": 4,
+        "ensemble_size": 3,
+        "policy_kwargs": "dict(net_arch=[8], activation_fn=nn.Tanh)",
+    }
+}
 
 
-def zoo(*args: str, cwd: Path) -> str:
+def run(module: str, *args: str, cwd: Path) -> str:
+    """Run ``python -m module args`` on the checkout's package, headless; return its stdout (fail on an error)."""
     result = subprocess.run(
-        [sys.executable, "-m", "benchmarks.zoo", *args],
-        cwd=ROOT,
+        [sys.executable, "-m", module, *args],
+        cwd=cwd,
         capture_output=True,
         text=True,
-        timeout=600,
-        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
+        timeout=300,
+        env={
+            "PYTHONPATH": os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]),
+            "PATH": os.environ.get("PATH", "/usr/bin:/bin"),
+            "MPLBACKEND": "Agg",
+        },
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return result.stdout
 
 
-@pytest.mark.parametrize("algo", ["vbppe", "ephe_rw"])
-def test_zoo_train_and_enjoy(algo, tmp_path):
-    config = {
-        "Pendulum-v1": {
-            "n_envs": 4,
-            "n_timesteps": 6400,
-            "policy": "MlpPolicy",
-            "population_size": 4,
-            "n_eval_episodes": 4,
-            "ensemble_size": 3,
-            "policy_kwargs": "dict(net_arch=[8], activation_fn=nn.Tanh)",
-        }
-    }
-    conf = tmp_path / "tiny.yml"
-    conf.write_text(yaml.safe_dump(config))
-    logs = tmp_path / "logs"
-    args = ["--algo", algo, "--env", "Pendulum-v1", "-conf", str(conf), "--seed", "0", "-f", str(logs)]
-    zoo(*args, "--eval-freq", "400", "--eval-episodes", "2", "-tb", str(tmp_path / "tb"), cwd=tmp_path)
+def zoo(*args: str, cwd: Path) -> str:
+    return run("sb3_vbppe.zoo", *args, cwd=cwd)
 
-    run = logs / algo / "Pendulum-v1_1"
-    assert (run / "Pendulum-v1.zip").exists() and (run / "best_model.zip").exists()
-    assert sorted(p.name for p in run.glob("*.monitor.csv")) == [f"{i}.monitor.csv" for i in range(4)]
-    saved = yaml.safe_load(
-        (run / "Pendulum-v1" / "config.yml").read_text().replace("!!python/object/apply:collections.OrderedDict", "")
-    )
-    assert saved is not None
-    evaluations = np.load(run / "evaluations.npz")
+
+def load_config(path: Path) -> dict:
+    """A run's ``config.yml`` (an OrderedDict dump) as a dict."""
+    text = path.read_text().replace("!!python/object/apply:collections.OrderedDict", "")
+    return dict(yaml.safe_load(text)[0])
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    """Both algorithms trained on a tiny budget into one log folder, with evaluations and TensorBoard."""
+    tmp = tmp_path_factory.mktemp("zoo")
+    conf = tmp / "tiny.yml"
+    conf.write_text(yaml.safe_dump(TINY))
+    for algo in ALGOS:
+        args = ["--algo", algo, "--env", "Pendulum-v1", "-conf", str(conf), "--seed", "0", "-f", str(tmp / "logs")]
+        zoo(*args, "--eval-freq", "400", "--eval-episodes", "2", "-tb", str(tmp / "tb" / algo), cwd=tmp)
+    return tmp
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_zoo_train_layout(algo, trained):
+    run_dir = trained / "logs" / algo / "Pendulum-v1_1"
+    assert (run_dir / "Pendulum-v1.zip").exists() and (run_dir / "best_model.zip").exists()
+    assert sorted(p.name for p in run_dir.glob("*.monitor.csv")) == [f"{i}.monitor.csv" for i in range(4)]
+    assert load_config(run_dir / "Pendulum-v1" / "config.yml")["population_size"] == 4
+    evaluations = np.load(run_dir / "evaluations.npz")
     assert list(evaluations["timesteps"]) == list(range(400, 6401, 400))  # the zoo counts eval_freq in transitions
-    assert any((tmp_path / "tb").rglob("events.out.tfevents*"))
+    assert any((trained / "tb" / algo).rglob("events.out.tfevents*"))
 
-    out = zoo("enjoy", "--algo", algo, "--env", "Pendulum-v1", "-f", str(logs), "--no-render", "-n", "400", cwd=tmp_path)
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_zoo_enjoy(algo, trained):
+    out = zoo(
+        "enjoy", "--algo", algo, "--env", "Pendulum-v1", "-f", str(trained / "logs"), "--no-render", "-n", "400", cwd=trained
+    )
     assert "Mean reward" in out
 
 
+def test_zoo_plots(trained):
+    """rl_zoo3's plot scripts read the runs: training curves from the monitor files, the evaluations' table."""
+    try:
+        importlib.import_module("rl_zoo3.plots")
+    except Exception as error:  # rliable's arch fails on import with pandas >= 3, which rl_zoo3[plots] excludes
+        pytest.skip(f"rl_zoo3.plots does not import here ({type(error).__name__}: {error}); reinstall the zoo extra")
+    logs = str(trained / "logs")
+    run("rl_zoo3.cli", "plot_train", "-a", "vbppe", "-e", "Pendulum-v1", "-f", logs, "-w", "4", cwd=trained)
+    out = run(
+        "rl_zoo3.cli", "all_plots", "-a", *ALGOS, "-e", "Pendulum-v1", "-f", logs, "--no-display", "-o", "res", cwd=trained
+    )
+    assert "|Pendulum-v1 |" in out and "VBPPE" in out and "EPHE_RW" in out
+    assert (trained / "res.pkl").exists()
+
+
+def test_packaged_config_is_chosen_without_conf():
+    assert packaged_config_algo(["--algo", "vbppe", "--env", "Pendulum-v1"]) == "vbppe"
+    assert packaged_config_algo(["--env", "Pendulum-v1", "--algo=ephe_rw", "-params", "n_envs:4"]) == "ephe_rw"
+    assert packaged_config_algo(["--alg", "vbppe"]) == "vbppe"  # argparse's prefixes, as in rl_zoo3's parser
+    for given in (["-conf", "mine.yml"], ["--conf-file", "mine.yml"], ["--conf-file=mine.yml"]):
+        assert packaged_config_algo(["--algo", "vbppe", *given]) is None
+    assert packaged_config_algo(["--algo", "ppo"]) is None
+    assert packaged_config_algo([]) is None  # rl_zoo3's default algorithm, ppo
+    assert packaged_config_algo(["--algo"]) is None  # left to rl_zoo3's parser to reject
+    for algo in ALGOS:
+        assert hyperparams_file(algo).is_file()
+    with pytest.raises(KeyError):
+        hyperparams_file("ppo")
+
+
+def test_train_reads_packaged_hyperparameters(tmp_path):
+    """``--algo vbppe --env Pendulum-v1`` without ``-conf`` trains the shipped paper entry (shrunk by ``-params``)."""
+    args = ["--algo", "vbppe", "--env", "Pendulum-v1", "-n", "3000", "--seed", "0", "--eval-freq", "-1"]
+    out = zoo(*args, "-params", "population_size:4", "n_eval_episodes:4", "n_envs:4", "-f", str(tmp_path), cwd=tmp_path)
+    with importlib.resources.as_file(hyperparams_file("vbppe")) as path:
+        assert f"Loading hyperparameters from: {path}" in out
+    config = load_config(tmp_path / "vbppe" / "Pendulum-v1_1" / "Pendulum-v1" / "config.yml")
+    assert config["eq6_scale"] == "results" and config["policy_kwargs"] == "dict(net_arch=[40, 40], activation_fn=nn.Tanh)"
+    assert config["population_size"] == 4 and config["n_envs"] == 4
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_zoo_optimize(algo, tmp_path):
+    """Two trials of the search run to the end (each trial is one whole iteration here) and are reported."""
+    args = ["--algo", algo, "--env", "Pendulum-v1", "-params", "n_envs:16", "-optimize", "--n-trials", "2"]
+    args += ["--n-timesteps", "2000", "--sampler", "random", "--seed", "1", "--eval-episodes", "2", "--no-optim-plots"]
+    out = zoo(*args, "-f", str(tmp_path), cwd=tmp_path)
+    assert "Number of finished trials:  2" in out
+    (report,) = (tmp_path / algo).glob("report_Pendulum-v1_2-trials-2000-random-median_*.csv")
+    text = report.read_text()
+    assert text.count("COMPLETE") == 2 and "params_population_size" in text
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("n_envs", [1, 16, 100])
+def test_samplers_give_valid_constructor_kwargs(algo, n_envs):
+    """Every sampled point builds a model that runs ``n_envs`` envs; a stored trial converts to the same kwargs."""
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=n_envs))
+    env = make_vec_env("Pendulum-v1", n_envs=2)
+    for _ in range(4):
+        trial = study.ask()
+        kwargs = SAMPLERS[algo](trial, 1, n_envs, {})
+        assert kwargs["population_size"] * kwargs["n_eval_episodes"] >= n_envs
+        assert CONVERTERS[algo](trial.params) == kwargs
+        model = ZOO_ALGOS[algo]("MlpPolicy", env, **kwargs)
+        assert model.policy_kwargs["activation_fn"] is ACTIVATION_FN
+        study.tell(trial, 0.0)
+    assert set(study.trials[0].params) == {
+        "population_size",
+        "n_eval_episodes",
+        "kl_bound",
+        "ess_fraction",
+        "init_std",
+        "net_arch",
+        *(["min_std"] if algo == "ephe_rw" else []),
+    }
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_samplers_corners_construct(algo):
+    """The corners of the search space (smallest and largest of every range, every network) are valid."""
+    from sb3_vbppe.zoo import samplers
+
+    env = make_vec_env("Pendulum-v1", n_envs=2)
+    min_episodes = VBPPE_MIN_EVAL_EPISODES if algo == "vbppe" else samplers.EPHE_RW_MIN_EVAL_EPISODES
+    assert VBPPE_MIN_EVAL_EPISODES == 4  # alpha0 + K/2 > 1 with the paper's alpha0 = -1/2
+    corners = [
+        (POPULATION_SIZE_RANGE[0], min_episodes, 0, "small"),
+        (POPULATION_SIZE_RANGE[1], MAX_EVAL_EPISODES, 1, "paper"),
+        (POPULATION_SIZE_RANGE[0], MAX_EVAL_EPISODES, 0, "medium"),
+    ]
+    for population_size, n_eval_episodes, end, net_arch in corners:
+        params = {
+            "population_size": population_size,
+            "n_eval_episodes": n_eval_episodes,
+            "kl_bound": samplers.KL_BOUND_RANGE[end],
+            "ess_fraction": samplers.ESS_FRACTION_RANGE[end],
+            "init_std": samplers.INIT_STD_RANGE[end],
+            "net_arch": net_arch,
+        }
+        if algo == "ephe_rw":
+            params["min_std"] = samplers.MIN_STD_RANGE[end]
+        kwargs = SAMPLERS[algo](optuna.trial.FixedTrial(params), 1, 16, {})
+        assert kwargs["policy_kwargs"]["net_arch"] == NET_ARCHS[net_arch]
+        ZOO_ALGOS[algo]("MlpPolicy", env, **kwargs)
+
+
+class AlwaysPrune(optuna.pruners.BasePruner):
+    def prune(self, study, trial):
+        return True
+
+
+def tiny_model(algo: str):
+    env = make_vec_env("Pendulum-v1", n_envs=4)  # an iteration: 16 episodes of 200 steps = 800 VecEnv steps
+    return ZOO_ALGOS[algo]("MlpPolicy", env, population_size=4, n_eval_episodes=4, policy_kwargs=dict(net_arch=[4]), seed=0)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_trial_eval_callback_evaluates_each_model_once(algo, tmp_path):
+    """Reports at every one of the zoo's points (16 here), fresh evaluations only for new models, and the final one."""
+    model = tiny_model(algo)
+    study = optuna.create_study(direction="maximize", pruner=optuna.pruners.NopPruner())
+    trial = study.ask()
+    callback = IterationTrialEvalCallback(
+        make_vec_env("Pendulum-v1", n_envs=1), trial, n_eval_episodes=1, eval_freq=100, log_path=str(tmp_path)
+    )
+    model.learn(6400, callback=callback)
+    assert model._n_updates == 2
+    evaluated = np.load(tmp_path / "evaluations.npz")["timesteps"]
+    # model 0 at the first point, model 1 at the first point after iteration 1, model 2 when training ends
+    assert list(evaluated) == [400, 3600, 6400]
+    assert sorted(study.trials[0].intermediate_values) == list(range(1, 17))
+    assert callback.last_mean_reward == pytest.approx(float(np.load(tmp_path / "evaluations.npz")["results"][-1].mean()))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_trial_eval_callback_prunes_cleanly(algo, tmp_path):
+    """A pruned trial stops inside the iteration, with the model as before it, and is not evaluated again at the end."""
+    model = tiny_model(algo)
+    trial = optuna.create_study(pruner=AlwaysPrune()).ask()
+    callback = IterationTrialEvalCallback(
+        make_vec_env("Pendulum-v1", n_envs=1), trial, n_eval_episodes=1, eval_freq=100, log_path=str(tmp_path)
+    )
+    model.learn(6400, callback=callback)
+    assert callback.is_pruned and model._n_updates == 0 and model.num_timesteps == 400
+    assert list(np.load(tmp_path / "evaluations.npz")["timesteps"]) == [400]
+
+
+def test_register_replaces_only_the_trial_callback():
+    register()
+    register()  # idempotent
+    from rl_zoo3 import exp_manager, hyperparams_opt
+    from rl_zoo3.utils import ALGOS as zoo_algos
+
+    assert exp_manager.TrialEvalCallback is IterationTrialEvalCallback
+    for algo in ALGOS:
+        assert zoo_algos[algo] is ZOO_ALGOS[algo]
+        assert hyperparams_opt.HYPERPARAMS_SAMPLER[algo] is SAMPLERS[algo]
+    assert "ppo" in zoo_algos and "ppo" in hyperparams_opt.HYPERPARAMS_SAMPLER
+
+
+def test_benchmarks_zoo_is_an_alias():
+    import benchmarks.zoo
+    import sb3_vbppe.zoo
+
+    assert benchmarks.zoo.main is sb3_vbppe.zoo.main and benchmarks.zoo.ZOO_ALGOS is sb3_vbppe.zoo.ZOO_ALGOS
+
+
 def test_shipped_hyperparameters_construct():
-    """Every entry of the shipped zoo files builds a model (the paper's settings included)."""
-    from stable_baselines3.common.env_util import make_vec_env
-    from torch import nn
-
-    from benchmarks.zoo import ZOO_ALGOS
-
-    for algo, name in (("vbppe", "vbppe.yml"), ("ephe_rw", "ephe_rw.yml")):
-        entries = yaml.safe_load((ROOT / "benchmarks" / "hyperparams" / name).read_text())
+    """Every entry of the shipped zoo files (package data) builds a model, the paper's settings included."""
+    for algo in ALGOS:
+        entries = yaml.safe_load(hyperparams_file(algo).read_text())
+        assert entries == yaml.safe_load(
+            (importlib.resources.files("sb3_vbppe") / "zoo" / "hyperparams" / f"{algo}.yml").read_text()
+        )
         assert "Pendulum-v1" in entries
         for env_id, params in entries.items():
             if env_id in MUJOCO_ENTRIES and importlib.util.find_spec("mujoco") is None:

@@ -1,6 +1,7 @@
-# rl-baselines3-zoo hyperparameters for EPHE-RW (python -m benchmarks.zoo --algo ephe_rw ...).
+# rl-baselines3-zoo hyperparameters for EPHE-RW (python -m sb3_vbppe.zoo --algo ephe_rw ...; read without -conf).
 
-# The paper's baseline (section IV) with the std floor that reproduces its entropy (ALGORITHM.md section 3).
+# The paper's baseline (section IV) with the std floor that reproduces its entropy
+# (docs/algorithm.md, section "EPHE-RW and its std floor").
 Pendulum-v1:
   n_envs: 676
   n_timesteps: !!float 1.352e8

@@ -1,4 +1,4 @@
-# rl-baselines3-zoo hyperparameters for VBPPE (python -m benchmarks.zoo --algo vbppe ...).
+# rl-baselines3-zoo hyperparameters for VBPPE (python -m sb3_vbppe.zoo --algo vbppe ...; read without -conf).
 
 # The paper's experiment (section IV): J = K = 26, MLP 3-40-40-1 tanh, KL bound 0.5, ESS bound 13,
 # alpha = 1 - 1/D, the reference prior, 1000 iterations of 135,200 steps. Through the zoo's DummyVecEnv this is

@@ -1,0 +1,145 @@
+"""
+rl-baselines3-zoo with VBPPE and EPHE-RW registered, without forking it (``pip install "sb3-vbppe[zoo]"``).
+
+``python -m sb3_vbppe.zoo [train|enjoy] <rl_zoo3 arguments>`` adds the two algorithms to rl_zoo3's algorithm table,
+their Optuna search spaces (:mod:`sb3_vbppe.zoo.samplers`) to its hyperparameter-search tables, and hands over to
+rl_zoo3's own ``train`` (the default) or ``enjoy``, so every zoo option works as usual and runs land in the zoo's
+layout (``logs/<algo>/<env>_<n>/``: monitor csv, ``evaluations.npz``, TensorBoard with ``-tb``, ``<env>/config.yml``,
+the saved model)::
+
+    python -m sb3_vbppe.zoo --algo vbppe --env Pendulum-v1 --seed 0
+    python -m sb3_vbppe.zoo enjoy --algo vbppe --env Pendulum-v1 -f logs --no-render -n 1000
+    python -m sb3_vbppe.zoo --algo vbppe --env MountainCarContinuous-v0 -optimize --n-trials 20
+
+The algorithm names are ``vbppe`` and ``ephe_rw``. Their hyperparameter files ship with the package
+(``sb3_vbppe/zoo/hyperparams/<algo>.yml``, :func:`hyperparams_file`); when training one of them without
+``-conf``/``--conf-file`` that file is passed to rl_zoo3 (which would otherwise look for
+``rl_zoo3/hyperparams/<algo>.yml``). ``-conf`` still selects any other file. The hyperparameter search
+(``-optimize``) samples the spaces of :mod:`sb3_vbppe.zoo.samplers` and evaluates each trial's model once per
+iteration (:class:`~sb3_vbppe.zoo.callbacks.IterationTrialEvalCallback`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib.resources
+import sys
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, NoReturn
+
+from sb3_vbppe.common.base import ParameterExplorationAlgorithm
+from sb3_vbppe.ephe_rw import EPHERW
+from sb3_vbppe.vbppe import VBPPE
+
+if TYPE_CHECKING:
+    from importlib.resources.abc import Traversable
+
+#: The names under which the algorithms are registered in rl_zoo3
+ZOO_ALGOS: dict[str, type[ParameterExplorationAlgorithm]] = {"vbppe": VBPPE, "ephe_rw": EPHERW}
+#: The rl_zoo3 scripts ``python -m sb3_vbppe.zoo`` runs (the first argument; ``train`` when it is none of them)
+COMMANDS = ("train", "enjoy")
+
+
+def register() -> None:
+    """
+    Add VBPPE and EPHE-RW to rl_zoo3's algorithm table and their samplers and converters to its hyperparameter-search
+    tables (idempotent). The tables are rl_zoo3's module-level dicts, updated in place, so rl_zoo3's ``train``,
+    ``enjoy`` and ``ExperimentManager`` see the algorithms when called in the same process. The ``ExperimentManager``'s
+    trial evaluation becomes :class:`~sb3_vbppe.zoo.callbacks.IterationTrialEvalCallback`, which evaluates each of
+    our models once (rl_zoo3's behaviour for every other algorithm).
+
+    :raises ModuleNotFoundError: if rl_zoo3 is not installed
+    """
+    try:
+        from rl_zoo3 import exp_manager, hyperparams_opt, utils
+    except ModuleNotFoundError as error:
+        raise ModuleNotFoundError(f'{error}: the zoo runner needs the `zoo` extra (pip install "sb3-vbppe[zoo]")') from error
+
+    from sb3_vbppe.zoo.callbacks import IterationTrialEvalCallback
+    from sb3_vbppe.zoo.samplers import CONVERTERS, SAMPLERS
+
+    for name, algo in ZOO_ALGOS.items():
+        utils.ALGOS[name] = algo
+    # The one replacement: the trial evaluation of -optimize, a subclass that changes nothing for other algorithms
+    exp_manager.TrialEvalCallback = IterationTrialEvalCallback  # type: ignore[misc]
+    hyperparams_opt.HYPERPARAMS_SAMPLER.update(SAMPLERS)
+    # The converters (training from a stored trial) are newer than the samplers in rl_zoo3
+    converters = getattr(hyperparams_opt, "HYPERPARAMS_CONVERTER", None)
+    if converters is not None:
+        converters.update(CONVERTERS)
+
+
+def hyperparams_file(algo: str) -> Traversable:
+    """
+    The shipped rl_zoo3 hyperparameter file of ``algo``.
+
+    :param algo: ``"vbppe"`` or ``"ephe_rw"``
+    :return: the package resource ``sb3_vbppe/zoo/hyperparams/<algo>.yml``
+    :raises KeyError: for another name
+    """
+    if algo not in ZOO_ALGOS:
+        raise KeyError(f"no shipped hyperparameter file for {algo!r}; the algorithms are {sorted(ZOO_ALGOS)}")
+    return importlib.resources.files(__name__) / "hyperparams" / f"{algo}.yml"
+
+
+class _OptionReader(argparse.ArgumentParser):
+    """An argument parser that raises ``ValueError`` instead of exiting."""
+
+    def error(self, message: str) -> NoReturn:
+        raise ValueError(message)
+
+
+def packaged_config_algo(args: Sequence[str]) -> str | None:
+    """
+    The algorithm whose shipped hyperparameter file a ``train`` command line needs: its ``--algo`` if that is one of
+    :data:`ZOO_ALGOS` and no ``-conf``/``--conf-file`` is given, else ``None``.
+
+    The two options are read as rl_zoo3's parser reads them (``--algo=x`` and unambiguous prefixes included); a line
+    that parser would reject is left to it (``None``).
+
+    :param args: rl_zoo3 ``train`` arguments (without the command)
+    :return: ``"vbppe"``, ``"ephe_rw"`` or ``None``
+    """
+    parser = _OptionReader(add_help=False)
+    parser.add_argument("--algo", default="ppo")
+    parser.add_argument("-conf", "--conf-file", default=None)
+    try:
+        known, _ = parser.parse_known_args(list(args))
+    except ValueError:
+        return None
+    if known.conf_file is None and known.algo in ZOO_ALGOS:
+        return str(known.algo)
+    return None
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """
+    ``python -m sb3_vbppe.zoo [train|enjoy] <rl_zoo3 arguments>``: register the algorithms (:func:`register`) and run
+    rl_zoo3's ``train`` (default) or ``enjoy``; ``train`` of ``vbppe``/``ephe_rw`` without ``-conf`` reads the shipped
+    file (:func:`packaged_config_algo`, :func:`hyperparams_file`). ``sys.argv`` is restored afterwards.
+
+    :param argv: the arguments (default: ``sys.argv[1:]``)
+    """
+    args = list(sys.argv[1:] if argv is None else argv)
+    command = args.pop(0) if args and args[0] in COMMANDS else "train"
+    register()
+    saved_argv = sys.argv
+    with contextlib.ExitStack() as stack:
+        algo = packaged_config_algo(args) if command == "train" else None
+        if algo is not None:
+            path = stack.enter_context(importlib.resources.as_file(hyperparams_file(algo)))
+            args += ["--conf-file", str(path)]
+        # argparse names the program after argv[0] in its usage and error messages
+        sys.argv = [f"python -m sb3_vbppe.zoo {command}", *args]
+        try:
+            if command == "enjoy":
+                from rl_zoo3.enjoy import enjoy
+
+                enjoy()
+            else:
+                from rl_zoo3.train import train
+
+                train()
+        finally:
+            sys.argv = saved_argv

@@ -1,0 +1,149 @@
+"""
+Optuna search spaces of VBPPE and EPHE-RW for rl-baselines3-zoo's hyperparameter search (``-optimize``).
+
+:func:`sample_vbppe_params` and :func:`sample_ephe_rw_params` have the signature of rl_zoo3's
+``HYPERPARAMS_SAMPLER`` entries, ``(trial, n_actions, n_envs, additional_args) -> constructor kwargs``;
+:func:`convert_params` is their ``HYPERPARAMS_CONVERTER`` entry, which turns a trial's raw parameters (as stored in
+the study) into constructor kwargs when the zoo trains from a stored trial (``--storage``, ``--study-name``,
+``--trial-id``). :func:`sb3_vbppe.zoo.register` puts them into those tables.
+
+Every sampled value is a valid constructor argument by construction, so no trial fails or is pruned for its
+hyperparameters:
+
+* VBPPE's reward posterior needs ``prior.alpha0 + K/2 > 1``: ``n_eval_episodes`` starts at the smallest such ``K``
+  for the default prior (:data:`VBPPE_MIN_EVAL_EPISODES`, 4 with the paper's ``alpha0 = -1/2``). A search with a
+  ``prior`` of larger ``alpha0`` in the hyperparameter file is valid too (its minimum is lower); one with a smaller
+  ``alpha0`` is not supported.
+* The model runs at most ``J * K`` envs (``n_envs <= population_size * n_eval_episodes``): the lowest population
+  size is raised to ``ceil(n_envs / K_min)``, so every ``(J, K)`` of the space satisfies it. The bound depends only
+  on ``n_envs`` (fixed for a study), so the search space stays the same from trial to trial (multivariate TPE) and a
+  stored trial's parameters are the constructor's. With ``n_envs <= 16`` (the shipped entries other than the paper's
+  ``Pendulum-v1``, whose 676 envs should be overridden with ``-params n_envs:16``) the full space below is searched.
+
+A trial trains for at least ``--n-timesteps`` steps in whole iterations of ``J * K`` episodes, so one iteration
+(up to ``64 * 32`` episodes here) is the least a trial costs; the zoo's ``TrialEvalCallback`` counts VecEnv steps,
+which the rollout reports one by one, and evaluates the model of the last completed iteration.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from typing import TYPE_CHECKING, Any
+
+from torch import nn
+
+from sb3_vbppe.common.normal_gamma import NormalGammaPrior, check_episodes_for_prior
+
+if TYPE_CHECKING:
+    import optuna
+
+
+def min_eval_episodes(prior: NormalGammaPrior) -> int:
+    """
+    The smallest ``n_eval_episodes`` that VBPPE accepts with ``prior`` (``alpha0 + K/2 > 1``).
+
+    :param prior: the Normal-Gamma prior of the mean return
+    :return: the smallest valid ``K`` (at least 1)
+    """
+    for n_episodes in itertools.count(1):
+        try:
+            check_episodes_for_prior(prior, n_episodes)
+        except ValueError:
+            continue
+        return n_episodes
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+#: ``population_size`` ``J``, log-uniform integers (before the ``n_envs`` bound): from 16 (the shipped
+#: MountainCar/MuJoCo entries; fewer candidates give the KL/ESS weighting too few points for hundreds of weights) to
+#: 64 (about 2.5 times the paper's 26).
+POPULATION_SIZE_RANGE = (16, 64)
+#: Largest ``n_eval_episodes`` ``K``, log-uniform integers: 32 covers the paper's 26. More episodes per candidate
+#: only sharpen each candidate's score on noisy (random-start) environments, at proportional cost.
+MAX_EVAL_EPISODES = 32
+#: Smallest ``K`` of VBPPE's search: the default (paper's) prior's minimum, 4.
+VBPPE_MIN_EVAL_EPISODES = min_eval_episodes(NormalGammaPrior())
+#: Smallest ``K`` of EPHE-RW's search: its score is the sample mean of the ``K`` returns, defined for one episode
+#: (as in evolution strategies that score each candidate once).
+EPHE_RW_MIN_EVAL_EPISODES = 1
+#: ``kl_bound`` ``delta_KL``, log-uniform: around the paper's 0.5, a tenth of it to four times it. ``KL(w || uniform)``
+#: cannot exceed ``log J`` (2.8 for ``J = 16``), so larger bounds would never bind.
+KL_BOUND_RANGE = (0.05, 2.0)
+#: ``ess_fraction`` (the ESS bound as a fraction of ``J``), uniform: around the paper's 0.5. At 1 only uniform weights
+#: satisfy the bound and the distribution would not move; below 0.1 a couple of candidates decide each update.
+ESS_FRACTION_RANGE = (0.1, 0.9)
+#: ``init_std``, log-uniform: the paper's 1 and the shipped 0.5, down to 0.1 (a start close to the zero policy) and
+#: up to 2 (tanh units saturate from the first iteration beyond that).
+INIT_STD_RANGE = (0.1, 2.0)
+#: EPHE-RW's ``min_std``, log-uniform: around the paper's 1e-3, which reproduces the paper's entropy; a floor keeps
+#: the Gaussian from collapsing (EPHE-RW's entropy keeps falling without one).
+MIN_STD_RANGE = (1e-4, 1e-1)
+#: Hidden layers of the policy, a categorical choice by name: one layer of 16 (the shipped MountainCar/MuJoCo entries),
+#: two of 32, and the paper's two of 40. The cost of an update grows with the number of weights.
+NET_ARCHS: dict[str, list[int]] = {"small": [16], "medium": [32, 32], "paper": [40, 40]}
+#: The activation of the hidden layers, not searched: tanh, as in the paper and the shipped entries.
+ACTIVATION_FN: type[nn.Module] = nn.Tanh
+
+
+def convert_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """
+    Turn a trial's raw parameters into constructor kwargs: ``net_arch`` (a name of :data:`NET_ARCHS`) becomes
+    ``policy_kwargs`` with :data:`ACTIVATION_FN`; the other parameters are constructor arguments already.
+
+    :param sampled_params: the raw parameters (``trial.params``)
+    :return: keyword arguments of :class:`~sb3_vbppe.VBPPE` or :class:`~sb3_vbppe.EPHERW`
+    """
+    params = dict(sampled_params)
+    net_arch = NET_ARCHS[params.pop("net_arch")]
+    params["policy_kwargs"] = {"net_arch": list(net_arch), "activation_fn": ACTIVATION_FN}
+    return params
+
+
+def _sample_common(trial: optuna.Trial, n_envs: int, min_episodes: int) -> dict[str, Any]:
+    """The parameters both algorithms search, raw (before :func:`convert_params`)."""
+    lowest_population = max(POPULATION_SIZE_RANGE[0], math.ceil(n_envs / min_episodes))
+    return {
+        "population_size": trial.suggest_int(
+            "population_size", lowest_population, max(POPULATION_SIZE_RANGE[1], lowest_population), log=True
+        ),
+        "n_eval_episodes": trial.suggest_int("n_eval_episodes", min_episodes, MAX_EVAL_EPISODES, log=True),
+        "kl_bound": trial.suggest_float("kl_bound", *KL_BOUND_RANGE, log=True),
+        "ess_fraction": trial.suggest_float("ess_fraction", *ESS_FRACTION_RANGE),
+        "init_std": trial.suggest_float("init_std", *INIT_STD_RANGE, log=True),
+        "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCHS)),
+    }
+
+
+def sample_vbppe_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
+    """
+    Sample VBPPE's constructor kwargs (rl_zoo3's sampler signature).
+
+    :param trial: the Optuna trial
+    :param n_actions: action dimension (unused)
+    :param n_envs: number of training envs of the trial; the space keeps ``population_size * n_eval_episodes >= n_envs``
+    :param additional_args: the zoo's extra information (unused)
+    :return: ``population_size``, ``n_eval_episodes``, ``kl_bound``, ``ess_fraction``, ``init_std``, ``policy_kwargs``
+    """
+    return convert_params(_sample_common(trial, n_envs, VBPPE_MIN_EVAL_EPISODES))
+
+
+def sample_ephe_rw_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
+    """
+    Sample EPHE-RW's constructor kwargs (rl_zoo3's sampler signature).
+
+    :param trial: the Optuna trial
+    :param n_actions: action dimension (unused)
+    :param n_envs: number of training envs of the trial; the space keeps ``population_size * n_eval_episodes >= n_envs``
+    :param additional_args: the zoo's extra information (unused)
+    :return: VBPPE's parameters (:func:`sample_vbppe_params`) and ``min_std``
+    """
+    params = _sample_common(trial, n_envs, EPHE_RW_MIN_EVAL_EPISODES)
+    params["min_std"] = trial.suggest_float("min_std", *MIN_STD_RANGE, log=True)
+    return convert_params(params)
+
+
+#: The samplers under the zoo's algorithm names
+SAMPLERS = {"vbppe": sample_vbppe_params, "ephe_rw": sample_ephe_rw_params}
+#: The converters of stored trials under the zoo's algorithm names
+CONVERTERS = {"vbppe": convert_params, "ephe_rw": convert_params}
