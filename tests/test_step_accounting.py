@@ -40,7 +40,9 @@ def monitor_steps(vec_env):
 
 def search_state(model):
     return {
-        f"{key}.{name}": value.clone() for key in ("search_distribution", "rng") for name, value in model.get_parameters()[key].items()
+        f"{key}.{name}": value.clone()
+        for key in ("search_distribution", "rng")
+        for name, value in model.get_parameters()[key].items()
     }
 
 
@@ -98,7 +100,9 @@ def test_checkpoint_names_match_the_saved_counter_and_resume_exactly(algo, tmp_p
 
     env = monitored(2)
     model = algo("MlpPolicy", env, **SMALL)
-    model.learn(3 * ITER, callback=CheckpointCallback(save_freq=750, save_path=str(tmp_path), name_prefix="c"), log_interval=None)
+    model.learn(
+        3 * ITER, callback=CheckpointCallback(save_freq=750, save_path=str(tmp_path), name_prefix="c"), log_interval=None
+    )
     assert model.num_timesteps == 3 * ITER == monitor_steps(env)
     files = sorted(tmp_path.glob("c_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
     assert [int(p.stem.split("_")[1]) for p in files] == [1500, 3000, 4500, 6000, 7500, 9000]

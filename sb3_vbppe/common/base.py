@@ -40,8 +40,8 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
 from sb3_vbppe.common.distributions import SearchDistribution
+from sb3_vbppe.common.evaluation import Evaluator, InProcessEvaluator
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, MlpPolicy, ParameterPolicy, check_spaces
-from sb3_vbppe.common.rollout import evaluate_population
 from sb3_vbppe.common.temperature import TemperatureSolution, solve_temperature
 from sb3_vbppe.common.validation import check_int, check_real
 
@@ -82,6 +82,10 @@ class GeneratorState(nn.Module):
         self.rollback()
 
 
+#: The default evaluator (stateless): the batched rollout engine on the model's own VecEnv.
+_IN_PROCESS = InProcessEvaluator()
+
+
 class ParameterExplorationAlgorithm(BaseAlgorithm):
     """
     Base class of parameter-based policy exploration with a population evaluated in batches (Algorithm 1).
@@ -102,6 +106,9 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     :param seed: seed of the algorithm's generator (candidates, ensembles, env seeds) and of the global RNGs
     :param verbose: 0 silent, 1 training information, 2 debug
     :param device: device of the policy (the search distribution and its float64 maths stay on the CPU)
+    :param evaluator: who runs the episodes (:mod:`sb3_vbppe.common.evaluation`): ``None`` (default) steps the
+        model's own VecEnv in this process; e.g. :class:`~sb3_vbppe.distributed.RayEvaluator` runs them on Ray workers
+        (the env then only gives the spaces and serves ``predict``/evaluation). Not saved with the model.
     :param _init_setup_model: whether to build the model at construction (SB3 convention)
     """
 
@@ -127,6 +134,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         seed: int | None = None,
         verbose: int = 0,
         device: th.device | str = "auto",
+        evaluator: Evaluator | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         self.population_size = population_size
@@ -162,8 +170,10 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self._last_reward_estimate: tuple[np.ndarray, np.ndarray] | None = None
         #: raw episode returns ``(J, K)`` of the last completed iteration
         self._last_returns: np.ndarray | None = None
+        self.evaluator: Evaluator | None = None
         if _init_setup_model:
             self._setup_model()
+        self.set_evaluator(evaluator)
 
     # --- construction -----------------------------------------------------------------------------------------------
 
@@ -220,6 +230,26 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "search_distribution", "rng"], []
 
+    def _excluded_save_params(self) -> list[str]:
+        # Models hold no evaluator, as they hold no env: load(path, evaluator=...) attaches one.
+        return [*super()._excluded_save_params(), "evaluator"]
+
+    def set_evaluator(self, evaluator: Evaluator | None) -> None:
+        """
+        Attach the evaluator that runs the episodes (``None``: the in-process engine on the model's VecEnv).
+
+        :raises TypeError: if ``evaluator`` is not an :class:`~sb3_vbppe.common.evaluation.Evaluator`
+        :raises ValueError: if its envs' spaces differ from the model's
+        """
+        if evaluator is not None:
+            if not isinstance(evaluator, Evaluator):
+                raise TypeError(
+                    f"evaluator must be an sb3_vbppe.common.evaluation.Evaluator (e.g. RayEvaluator) or None, "
+                    f"got {type(evaluator).__name__}"
+                )
+            evaluator.check_spaces(self.observation_space, self.action_space)
+        self.evaluator = evaluator
+
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         """
         Set the training env. Unlike SB3's on-policy algorithms, the number of envs may change (nothing in the model
@@ -269,7 +299,6 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
 
     def _run_iteration(self, callback: BaseCallback) -> bool:
         """One iteration of Algorithm 1; returns False (with the model unchanged) if a callback stopped training."""
-        assert self.env is not None
         snapshot = self._snapshot()
         try:
             completed = self._iterate(callback)
@@ -283,7 +312,6 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         return True
 
     def _iterate(self, callback: BaseCallback) -> bool:
-        assert self.env is not None
         generator = self.rng.generator
         # Lines 2-4: sample theta_1..theta_J and keep log p(theta_j).
         theta = self.search_distribution.sample(self.population_size, generator)
@@ -293,7 +321,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         # Lines 5-7: K episodes per candidate (raw returns).
         callback.on_rollout_start()
         candidates = theta.to(device=self.device, dtype=th.float32)
-        result = evaluate_population(self, self.env, candidates, self.n_eval_episodes, callback, env_seed)
+        evaluator = _IN_PROCESS if self.evaluator is None else self.evaluator
+        result = evaluator.evaluate(self, candidates, self.n_eval_episodes, callback, env_seed)
         if result is None:
             return False
         callback.on_rollout_end()
@@ -353,7 +382,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         """
         Load a model saved by :meth:`save` (see ``BaseAlgorithm.load``). Keyword arguments override saved
         hyperparameters (validated as at construction); ``ensemble_size=M`` redraws the acting ensemble with ``M``
-        members (:meth:`set_ensemble_size`).
+        members (:meth:`set_ensemble_size`); ``evaluator=`` attaches an evaluator (:meth:`set_evaluator`).
 
         :raises ValueError: if the file is not a saved model of this class (another algorithm's, or not a model at all)
         """
@@ -369,9 +398,11 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         if isinstance(path, io.BufferedIOBase):
             path.seek(0)
         ensemble_size = kwargs.pop("ensemble_size", None)
+        evaluator = kwargs.pop("evaluator", None)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if ensemble_size is not None and ensemble_size != model.ensemble_size:
             model.set_ensemble_size(ensemble_size)
+        model.set_evaluator(evaluator)
         return model
 
     # --- the SB3 training loop --------------------------------------------------------------------------------------
@@ -397,9 +428,10 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         :param progress_bar: show a progress bar (tqdm and rich)
         :return: the trained model
         """
-        if self.env is None:
+        if self.env is None and (self.evaluator is None or self.evaluator.needs_learner_env):
             raise ValueError(
                 "this model has no env to learn from: pass one at construction, to load(path, env=...), or to set_env(env)"
+                " (or attach an evaluator that runs its own envs, e.g. load(path, evaluator=RayEvaluator(...)))"
             )
         if log_interval is not None:
             check_int("log_interval", log_interval, low=1)
@@ -408,7 +440,6 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
         callback.on_training_start(locals(), globals())
-        assert self.env is not None
 
         while self.num_timesteps < total_timesteps:
             if not self._run_iteration(callback):

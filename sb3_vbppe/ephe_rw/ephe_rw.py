@@ -11,6 +11,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.common.distributions import DiagonalGaussian, SearchDistribution
+from sb3_vbppe.common.evaluation import Evaluator
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, MlpPolicy, ParameterPolicy
 from sb3_vbppe.common.validation import check_real
 
@@ -24,7 +25,8 @@ class EPHERW(ParameterExplorationAlgorithm):
     the ``K`` returns as ``r_tilde``, and a weighted maximum-likelihood diagonal Gaussian as the update.
 
     The paper's baseline corresponds to ``min_std=1e-3``: with that floor the paper's EPHE-RW entropy (-5.344 per
-    parameter) is reproduced; without it the entropy keeps falling (``ALGORITHM.md`` section 3).
+    parameter) is reproduced; without it the entropy keeps falling (``docs/algorithm.md``, section "EPHE-RW and its std
+    floor").
 
     :param policy: the policy (``"MlpPolicy"``)
     :param env: the environment to learn from
@@ -42,6 +44,8 @@ class EPHERW(ParameterExplorationAlgorithm):
     :param seed: seed for the algorithm's generator and the global RNGs
     :param verbose: 0 silent, 1 training information, 2 debug
     :param device: device of the policy
+    :param evaluator: who runs the episodes: ``None`` (default) the in-process engine on ``env``;
+        :class:`~sb3_vbppe.distributed.RayEvaluator` for Ray workers (not saved; ``load(path, evaluator=...)``)
     :param _init_setup_model: whether to build the model at construction
     """
 
@@ -66,6 +70,7 @@ class EPHERW(ParameterExplorationAlgorithm):
         seed: int | None = None,
         verbose: int = 0,
         device: th.device | str = "auto",
+        evaluator: Evaluator | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         self.min_std = min_std
@@ -85,6 +90,7 @@ class EPHERW(ParameterExplorationAlgorithm):
             seed=seed,
             verbose=verbose,
             device=device,
+            evaluator=evaluator,
             _init_setup_model=_init_setup_model,
         )
 

@@ -13,6 +13,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.common.distributions import DiagonalStudentT, SearchDistribution
+from sb3_vbppe.common.evaluation import Evaluator
 from sb3_vbppe.common.normal_gamma import (
     EQ6_SCALES,
     Eq6Scale,
@@ -30,7 +31,7 @@ class VBPPE(ParameterExplorationAlgorithm):
     Variational Bayesian Parameter-Based Policy Exploration.
 
     Paper: T. Hosino, "Variational Bayesian Parameter-Based Policy Exploration", IJCNN 2020. The reading of the paper
-    (its typos, gaps and the one deviation from the printed eq. 6) is the project's ``ALGORITHM.md``.
+    (its typos, gaps and the one deviation from the printed eq. 6) is ``docs/algorithm.md`` in the repository.
 
     Each iteration samples ``J`` weight vectors from a diagonal Student-t, scores each by the Normal-Gamma posterior
     mean and variance of its mean return over ``K`` episodes (eqs. 7, 8), weights them by the KL- and ESS-constrained
@@ -57,6 +58,8 @@ class VBPPE(ParameterExplorationAlgorithm):
     :param seed: seed for the algorithm's generator and the global RNGs
     :param verbose: 0 silent, 1 training information, 2 debug
     :param device: device of the policy
+    :param evaluator: who runs the episodes: ``None`` (default) the in-process engine on ``env``;
+        :class:`~sb3_vbppe.distributed.RayEvaluator` for Ray workers (not saved; ``load(path, evaluator=...)``)
     :param _init_setup_model: whether to build the model at construction
     """
 
@@ -82,6 +85,7 @@ class VBPPE(ParameterExplorationAlgorithm):
         seed: int | None = None,
         verbose: int = 0,
         device: th.device | str = "auto",
+        evaluator: Evaluator | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         self.prior = prior
@@ -102,6 +106,7 @@ class VBPPE(ParameterExplorationAlgorithm):
             seed=seed,
             verbose=verbose,
             device=device,
+            evaluator=evaluator,
             _init_setup_model=_init_setup_model,
         )
 

@@ -1,0 +1,177 @@
+"""
+Scale-out on Ray: the in-process engine against ``RayEvaluator`` with ``--workers`` workers, side by side in one run.
+
+Two cases, each measured ``--repeats`` times, interleaved (in-process, Ray, in-process, Ray, ...), medians reported:
+
+  * Hopper-v5 (``gymnasium[mujoco]``): VBPPE with J = 32, K = 4, MLP 11-32-32-3 tanh, init_std 0.5; in-process on a
+    ``DummyVecEnv`` of ``--hopper-envs`` Hoppers, Ray with ``--workers`` actors of ``--hopper-envs / --workers`` envs;
+  * the vectorised Pendulum, the paper's settings (J = K = 26, 3-40-40-1): in-process on ``make_vec_pendulum(676)``,
+    Ray with ``--workers`` actors each stepping ``676 / --workers`` numpy pendulums (``vectorized=True``).
+
+Env steps per second count every step of ``--iterations`` timed iterations (after one untimed warm-up iteration),
+update included. Ray's overhead per iteration is the evaluation's wall time minus the busiest worker's time spent
+running episodes (serialisation, scheduling, the object store, result collection). Then the efficiency expected at 8,
+64 and 512 workers, from the measured per-iteration costs (see ``expected_efficiency``).
+
+    pip install -e ".[ray,mujoco]"
+    RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 python -m benchmarks.scaling --write benchmarks/results/scaling.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_vbppe import VBPPE
+from sb3_vbppe.envs import make_vec_pendulum
+
+HOPPER = dict(population_size=32, n_eval_episodes=4, init_std=0.5, policy_kwargs=dict(net_arch=[32, 32]))
+PENDULUM: dict[str, Any] = dict(policy_kwargs=dict(net_arch=[40, 40], activation_fn=th.nn.Tanh))
+
+
+def timed_learn(model: VBPPE, iterations: int, evaluator: Any = None) -> dict[str, float]:
+    """Steps/s over ``iterations`` iterations after a warm-up one; with a Ray evaluator also its overhead."""
+    model.learn(1, log_interval=None)  # warm-up: one iteration
+    overheads, walls = [], []
+    steps = model.num_timesteps
+    start = time.perf_counter()
+    for _ in range(iterations):
+        model.learn(1, reset_num_timesteps=False, log_interval=None)
+        if evaluator is not None:
+            timing = evaluator.last_timing
+            walls.append(timing["wall"])
+            overheads.append(timing["wall"] - timing["busiest_worker"])
+    elapsed = time.perf_counter() - start
+    result = dict(rate=(model.num_timesteps - steps) / elapsed, seconds_per_iteration=elapsed / iterations)
+    result["steps_per_iteration"] = (model.num_timesteps - steps) / iterations
+    if evaluator is not None:
+        result["ray_overhead"] = statistics.median(overheads)
+        result["evaluation_wall"] = statistics.median(walls)
+    return result
+
+
+def measure(case: str, args: argparse.Namespace, repeats: int) -> dict[str, list[dict[str, float]]]:
+    from sb3_vbppe.distributed import RayEvaluator
+
+    results: dict[str, list[dict[str, float]]] = {"in-process": [], "ray": []}
+    if case == "hopper":
+        per_worker = max(1, args.hopper_envs // args.workers)
+
+        def in_process() -> VBPPE:
+            return VBPPE("MlpPolicy", make_vec_env("Hopper-v5", n_envs=args.hopper_envs, seed=0), seed=0, **HOPPER)
+
+        evaluator = RayEvaluator("Hopper-v5", args.workers, envs_per_worker=per_worker)
+
+        def on_ray() -> VBPPE:
+            return VBPPE("MlpPolicy", "Hopper-v5", evaluator=evaluator, seed=0, **HOPPER)
+
+        iterations = args.hopper_iterations
+    else:
+        evaluator = RayEvaluator("Pendulum-v1", args.workers, envs_per_worker=676 // args.workers, vectorized=True)
+
+        def in_process() -> VBPPE:
+            return VBPPE("MlpPolicy", make_vec_pendulum(676, seed=0), seed=0, **PENDULUM)
+
+        def on_ray() -> VBPPE:
+            return VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, seed=0, **PENDULUM)
+
+        iterations = args.pendulum_iterations
+    makers: dict[str, Callable[[], VBPPE]] = {"in-process": in_process, "ray": on_ray}
+    for _ in range(repeats):
+        for name, make in makers.items():
+            results[name].append(timed_learn(make(), iterations, evaluator if name == "ray" else None))
+    evaluator.close()
+    return results
+
+
+def expected_efficiency(seconds_per_episode: float, overhead: float, update: float, episodes: int, workers: int) -> float:
+    """
+    Parallel efficiency at ``workers`` workers of one iteration of ``episodes`` episodes: the ideal time
+    ``episodes * seconds_per_episode / workers`` over the modelled time ``ceil(episodes / workers) *
+    seconds_per_episode + overhead + update`` (whole episodes per worker, Ray's per-iteration overhead assumed
+    constant, as measured at 2 workers, and the learner's update serial). The ES paper's near-linear scaling needed
+    episodes >> workers for the same reason.
+    """
+    ideal = episodes * seconds_per_episode / workers
+    modelled = np.ceil(episodes / workers) * seconds_per_episode + overhead + update
+    return float(ideal / modelled)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--hopper-envs", type=int, default=8)
+    parser.add_argument("--hopper-iterations", type=int, default=3)
+    parser.add_argument("--pendulum-iterations", type=int, default=5)
+    parser.add_argument("--cases", nargs="+", default=["hopper", "pendulum"], choices=["hopper", "pendulum"])
+    parser.add_argument("--write", type=Path, default=None)
+    args = parser.parse_args()
+    os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    th.set_num_threads(1)
+    import ray
+
+    ray.init(num_cpus=args.workers, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    lines = [
+        "# Scale-out on Ray: in-process engine against RayEvaluator",
+        "",
+        f"`python -m benchmarks.scaling --workers {args.workers} --repeats {args.repeats}` on {platform.machine()} "
+        f"({os.cpu_count()} cores), torch {th.__version__}, ray {ray.__version__}, {time.strftime('%Y-%m-%d')}; "
+        "1 torch thread in the learner and in each worker; medians over the repeats (interleaved).",
+        "",
+        "| case | engine | env-steps/s | s per iteration | steps per iteration | Ray overhead per iteration | ratio |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    summary = {}
+    for case in args.cases:
+        results = measure(case, args, args.repeats)
+        base = statistics.median(r["rate"] for r in results["in-process"])
+        for name, runs in results.items():
+            rate = statistics.median(r["rate"] for r in runs)
+            seconds = statistics.median(r["seconds_per_iteration"] for r in runs)
+            steps = statistics.median(r["steps_per_iteration"] for r in runs)
+            overhead = f"{statistics.median(r['ray_overhead'] for r in runs) * 1e3:.1f} ms" if name == "ray" else ""
+            engine = name if name == "in-process" else f"RayEvaluator, {args.workers} workers"
+            lines.append(f"| {case} | {engine} | {rate:.3g} | {seconds:.3f} | {steps:.0f} | {overhead} | {rate / base:.2f} |")
+            summary[(case, name)] = dict(rate=rate, seconds=seconds, steps=steps, runs=runs)
+        print("\n".join(lines[-2:]), flush=True)
+    if ("hopper", "ray") in summary:
+        ray_runs = summary[("hopper", "ray")]["runs"]
+        overhead = statistics.median(r["ray_overhead"] for r in ray_runs)
+        wall = statistics.median(r["evaluation_wall"] for r in ray_runs)
+        update = max(0.0, statistics.median(r["seconds_per_iteration"] for r in ray_runs) - wall)
+        episodes = HOPPER["population_size"] * HOPPER["n_eval_episodes"]
+        # One worker's time per episode: the busiest worker ran episodes/workers of them in wall - overhead.
+        per_episode = (wall - overhead) * args.workers / episodes
+        lines += [
+            "",
+            f"Expected efficiency for Hopper (`expected_efficiency`: measured {per_episode * 1e3:.1f} ms per episode at "
+            f"this stage of training, Ray overhead {overhead * 1e3:.1f} ms and learner update {update * 1e3:.1f} ms per "
+            "iteration, taken as constant):",
+            "",
+            "| episodes per iteration (J*K) | 8 workers | 64 workers | 512 workers |",
+            "|---:|---:|---:|---:|",
+        ]
+        for n_episodes in (64, 128, 256, 1024):
+            cells = [f"{expected_efficiency(per_episode, overhead, update, n_episodes, w):.2f}" for w in (8, 64, 512)]
+            lines.append(f"| {n_episodes} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.write is not None:
+        args.write.parent.mkdir(parents=True, exist_ok=True)
+        args.write.write_text(text)
+    ray.shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,295 @@
+"""
+The evaluator seam and the Ray evaluator: the same run for any layout of workers, faults that lose nothing, and the
+SB3 contract fed per worker batch. One Ray instance serves the whole module.
+"""
+
+import os
+import sys
+
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # loopback only (see the README)
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import CheckpointCallback, ConvertCallback, StopTrainingOnMaxEpisodes
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_vbppe import EPHERW, VBPPE
+from sb3_vbppe.common.evaluation import Evaluator, job_seeds
+from sb3_vbppe.common.policies import ParameterPolicy
+from sb3_vbppe.distributed.jobs import make_slots, run_jobs
+
+ray = pytest.importorskip("ray")  # the `ray` extra; CI installs it
+
+from sb3_vbppe.distributed import RayEvaluator, WorkerError  # noqa: E402
+
+# The envs defined here travel to the workers by value (the workers cannot import this test module).
+ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+
+SMALL = dict(population_size=4, n_eval_episodes=4, ensemble_size=3, policy_kwargs=dict(net_arch=[8]), seed=0)
+ITER = 4 * 4 * 200
+
+
+@pytest.fixture(scope="module", autouse=True)
+def ray_instance():
+    # Logical CPUs: more actors than cores may exist at once (they mostly wait); 2 real cores here.
+    ray.init(num_cpus=8, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def two_workers():
+    evaluator = RayEvaluator("Pendulum-v1", num_workers=2, envs_per_worker=2)
+    yield evaluator
+    evaluator.close()
+
+
+def search_state(model):
+    return {k: v.clone() for k, v in model.search_distribution.state_dict().items()} | {
+        "rng": model.rng.state.clone(),
+        "ensemble": model.policy.ensemble.clone(),
+    }
+
+
+def assert_same(a, b):
+    sa, sb = search_state(a), search_state(b)
+    for key in sa:
+        assert th.equal(sa[key], sb[key]), key
+
+
+# --- the worker side, without Ray -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("env_id", "vectorized"), [("Pendulum-v1", False), ("Pendulum-v1", True), ("CartPole-v1", False)])
+def test_job_returns_do_not_depend_on_slots_or_chunks(env_id, vectorized):
+    env = gym.make(env_id)
+    policy = ParameterPolicy(env.observation_space, env.action_space, net_arch=[16], ensemble_size=0)
+    n_candidates, n_episodes = 5, 4
+    candidates = 0.5 * th.randn(n_candidates, policy.n_params, generator=th.Generator().manual_seed(0)).numpy()
+    seeds = job_seeds(123, n_candidates * n_episodes)
+    outcomes = []
+    for n_slots, n_chunks in [(1, 1), (3, 1), (20, 1), (2, 3), (7, 4)]:
+        returns, lengths = np.zeros(20), np.zeros(20, dtype=np.int64)
+        for chunk in np.array_split(np.arange(20), n_chunks):
+            result = run_jobs(policy, make_slots(env_id, n_slots, vectorized), candidates, chunk, n_episodes, seeds[chunk])
+            returns[result.jobs], lengths[result.jobs] = result.returns, result.lengths
+            assert [info["episode"]["l"] for info in result.infos] == list(result.lengths)
+        outcomes.append((returns, lengths))
+    for returns, lengths in outcomes[1:]:
+        np.testing.assert_array_equal(returns, outcomes[0][0])
+        np.testing.assert_array_equal(lengths, outcomes[0][1])
+    if env_id == "CartPole-v1":
+        assert len(set(outcomes[0][1])) > 1  # unequal episode lengths were scheduled
+
+
+def test_job_matches_a_plain_gymnasium_episode():
+    """A job is exactly one episode from reset(seed) with the candidate's network (the reference: make_network)."""
+    env = gym.make("Pendulum-v1")
+    policy = ParameterPolicy(env.observation_space, env.action_space, net_arch=[16], ensemble_size=0)
+    theta = 0.5 * th.randn(1, policy.n_params, generator=th.Generator().manual_seed(1))
+    result = run_jobs(policy, make_slots("Pendulum-v1", 1), theta.numpy(), np.array([0]), 1, np.array([77]))
+    network = policy.make_network(theta[0])
+    obs, _ = env.reset(seed=77)
+    total, done = 0.0, False
+    while not done:
+        with th.no_grad():
+            action = network(th.as_tensor(obs[None])).numpy()[0] * 2.0  # squashed to [-1, 1], unscaled to [-2, 2]
+        obs, reward, terminated, truncated, _ = env.step(action)
+        total += float(reward)
+        done = terminated or truncated
+    assert result.returns[0] == pytest.approx(total, rel=1e-5)
+    assert result.lengths[0] == 200
+
+
+def test_vectorized_pendulum_slots_match_gymnasium_resets():
+    slots = make_slots("Pendulum-v1", 3, vectorized=True)
+    obs = slots.reset_slots(np.array([0, 2]), np.array([5, 9]))
+    for row, seed in enumerate([5, 9]):
+        np.testing.assert_array_equal(obs[row], gym.make("Pendulum-v1").reset(seed=seed)[0])
+
+
+# --- the seam -------------------------------------------------------------------------------------------------------
+
+
+def test_evaluator_argument_is_checked():
+    with pytest.raises(TypeError, match="evaluator must be"):
+        VBPPE("MlpPolicy", "Pendulum-v1", evaluator=object(), **SMALL)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(num_workers=0), "num_workers"),
+        (dict(num_workers=1, envs_per_worker=0), "envs_per_worker"),
+        (dict(num_workers=1, chunks_per_worker=0), "chunks_per_worker"),
+        (dict(num_workers=1, timeout=0.0), "timeout"),
+        (dict(num_workers=1, max_restarts=-1), "max_restarts"),
+        (dict(num_workers=1, vectorized=True, env="CartPole-v1"), "vectorized"),
+        (dict(num_workers=9), "need 9 Ray CPUs; the cluster has 8"),
+    ],
+)
+def test_ray_evaluator_rejects_bad_arguments(kwargs, match):
+    kwargs = {"env": "Pendulum-v1", **kwargs}
+    with pytest.raises(ValueError, match=match):
+        RayEvaluator(**kwargs)
+
+
+def test_env_that_cannot_be_built_on_a_worker():
+    with pytest.raises(ValueError, match="could not be built on a worker"):
+        RayEvaluator("NoSuchEnv-v0", num_workers=1, timeout=60)
+
+
+def test_spaces_must_match_the_learners(two_workers):
+    with pytest.raises(ValueError, match="spaces"):
+        VBPPE("MlpPolicy", "CartPole-v1", evaluator=two_workers, **SMALL)
+
+
+# --- determinism ----------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("algo", [VBPPE, EPHERW])
+def test_same_run_for_any_layout(algo, two_workers):
+    reference = algo("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **SMALL).learn(2 * ITER, log_interval=None)
+    assert reference.num_timesteps == 2 * ITER
+    for layout in [dict(num_workers=1), dict(num_workers=3, envs_per_worker=1, chunks_per_worker=2)]:
+        with RayEvaluator("Pendulum-v1", **layout) as evaluator:
+            model = algo("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL).learn(2 * ITER, log_interval=None)
+        assert_same(reference, model)
+    # The numpy batch of pendulums on the workers runs the same episodes, up to the last bit of the rewards.
+    with RayEvaluator("Pendulum-v1", num_workers=1, envs_per_worker=16, vectorized=True) as evaluator:
+        model = algo("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL).learn(2 * ITER, log_interval=None)
+    np.testing.assert_allclose(model._last_returns, reference._last_returns, rtol=1e-9)
+
+
+def test_variable_length_episodes_any_layout():
+    models = []
+    for layout in [dict(num_workers=1, envs_per_worker=1), dict(num_workers=2, envs_per_worker=3, chunks_per_worker=3)]:
+        with RayEvaluator("CartPole-v1", **layout) as evaluator:
+            model = EPHERW("MlpPolicy", "CartPole-v1", evaluator=evaluator, stats_window_size=10_000, **SMALL)
+            model.learn(3000, log_interval=None)
+        assert model.num_timesteps == sum(ep["l"] for ep in model.ep_info_buffer)
+        models.append(model)
+    assert_same(*models)
+    np.testing.assert_array_equal(models[0]._last_returns, models[1]._last_returns)
+
+
+# --- faults ---------------------------------------------------------------------------------------------------------
+
+
+class DieOnceEnv(gym.Wrapper):
+    """Pendulum whose worker process exits (as if killed) at the start of its 3rd episode, once: a marker file guards."""
+
+    def __init__(self, marker):
+        super().__init__(gym.make("Pendulum-v1"))
+        self.marker = marker
+        self.episodes = 0
+
+    def reset(self, **kwargs):
+        self.episodes += 1
+        if self.episodes == 3 and not os.path.exists(self.marker):
+            open(self.marker, "w").close()
+            os._exit(1)
+        return self.env.reset(**kwargs)
+
+
+class _MakeDieOnce:
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __call__(self):
+        return DieOnceEnv(self.marker)
+
+
+def test_worker_death_mid_iteration_is_survived(tmp_path, two_workers):
+    undisturbed = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **SMALL).learn(2 * ITER, log_interval=None)
+    marker = str(tmp_path / "died")
+    with RayEvaluator(_MakeDieOnce(marker), num_workers=2, envs_per_worker=1) as evaluator:
+        model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL).learn(2 * ITER, log_interval=None)
+    assert os.path.exists(marker)  # a worker did die
+    assert_same(undisturbed, model)
+    np.testing.assert_array_equal(undisturbed._last_returns, model._last_returns)
+
+
+def test_no_worker_left_raises_and_keeps_the_model(tmp_path):
+    evaluator = RayEvaluator("Pendulum-v1", num_workers=1, max_restarts=0, max_task_retries=0, timeout=60)
+    model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL).learn(ITER, log_interval=None)
+    before = search_state(model)
+    for worker in evaluator.workers:
+        ray.kill(worker, no_restart=True)
+    with pytest.raises(WorkerError, match="workers are gone"):
+        model.learn(ITER, reset_num_timesteps=False, log_interval=None)
+    after = search_state(model)
+    assert all(th.equal(before[k], after[k]) for k in before) and model._n_updates == 1
+    model.save(tmp_path / "kept.zip")  # nothing lost
+    evaluator.close()
+
+
+class _Sleepy(gym.Wrapper):
+    def __init__(self):
+        super().__init__(gym.make("Pendulum-v1"))
+
+    def step(self, action):
+        import time
+
+        time.sleep(0.05)
+        return self.env.step(action)
+
+
+def test_timeout_instead_of_a_hang():
+    with RayEvaluator(_Sleepy, num_workers=1, timeout=1.0) as evaluator:
+        model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL)
+        with pytest.raises(WorkerError, match="no worker answered within timeout"):
+            model.learn(ITER, log_interval=None)
+        assert model._n_updates == 0
+
+
+# --- the SB3 contract under the evaluator ---------------------------------------------------------------------------
+
+
+def test_callbacks_are_fed_per_batch(two_workers):
+    seen = []
+
+    def record(local_vars, _globals):
+        seen.append((int(local_vars["self"].num_timesteps), int(np.sum(local_vars["dones"]))))
+        return True
+
+    model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **SMALL)
+    model.learn(ITER, callback=record, log_interval=None)
+    assert len(seen) == 2  # one result per worker (chunks_per_worker=1)
+    assert seen[-1][0] == ITER == model.num_timesteps
+    assert sum(n for _, n in seen) == 16 == len(model.ep_info_buffer)
+
+    stop = StopTrainingOnMaxEpisodes(max_episodes=20)  # stops during the second iteration
+    model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **SMALL)
+    model.learn(10 * ITER, callback=stop, log_interval=None)
+    assert model._n_updates == 1 and model.num_timesteps == ITER + 8 * 200
+
+
+def test_save_load_with_evaluator_and_exact_resume(tmp_path, two_workers):
+    straight = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **SMALL).learn(3 * ITER, log_interval=None)
+
+    model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **SMALL)
+    checkpoint = CheckpointCallback(save_freq=3, save_path=str(tmp_path), name_prefix="c")  # every 3rd batch
+    calls = []
+    model.learn(
+        3 * ITER, callback=[checkpoint, ConvertCallback(lambda _l, _g: calls.append(1) or len(calls) < 4)], log_interval=None
+    )
+    assert model._n_updates == 1 and model.num_timesteps == ITER + 2 * 1600  # stopped after batch 4 of 6
+    path = tmp_path / f"c_{ITER + 1600}_steps.zip"
+    assert path.exists()
+    assert "evaluator" not in VBPPE.load(path).__dict__ or VBPPE.load(path).evaluator is None
+
+    resumed = VBPPE.load(path, evaluator=two_workers)  # no env: the evaluator runs the episodes
+    resumed.learn(2 * ITER, reset_num_timesteps=False, log_interval=None)
+    assert_same(straight, resumed)
+    assert resumed.num_timesteps == straight.num_timesteps + 1600
+
+
+def test_in_process_default_is_an_evaluator_too():
+    from sb3_vbppe.common.base import _IN_PROCESS
+
+    assert isinstance(_IN_PROCESS, Evaluator) and _IN_PROCESS.needs_learner_env
+    model = VBPPE("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=4, seed=0), **SMALL)
+    assert model.evaluator is None
