@@ -267,6 +267,19 @@ def test_callbacks_are_fed_per_batch(two_workers):
     assert model._n_updates == 1 and model.num_timesteps == ITER + 8 * 200
 
 
+def test_eval_callback_and_tensorboard_under_the_evaluator(tmp_path, two_workers):
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    evaluation = EvalCallback(
+        make_vec_env("Pendulum-v1", n_envs=1, seed=5), eval_freq=2, n_eval_episodes=1, log_path=str(tmp_path)
+    )
+    model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, tensorboard_log=str(tmp_path / "tb"), **SMALL)
+    model.learn(2 * ITER, callback=evaluation)
+    # Two batches per iteration: an evaluation at the end of each iteration, at the true step counts
+    assert list(np.load(tmp_path / "evaluations.npz")["timesteps"]) == [ITER, 2 * ITER]
+    assert any((tmp_path / "tb").rglob("events.out.tfevents*"))
+
+
 def test_save_load_with_evaluator_and_exact_resume(tmp_path, two_workers):
     straight = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **SMALL).learn(3 * ITER, log_interval=None)
 

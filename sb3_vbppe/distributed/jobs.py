@@ -6,10 +6,13 @@ A **job** is one episode of one candidate, started from ``reset(seed=job_seed)``
 its jobs ``n`` at a time, handing the next job to a slot as soon as its episode ends, with one batched forward per
 step over the busy slots, each with its own candidate's weights.
 
-A job's return depends only on its candidate, its seed and the env: the per-slot forward is a
-``(n, 1, in) @ (n, in, out)`` batch whose rows do not interact, so neither the slot it ran in nor the other jobs of
-its worker change it. That is what makes a run the same for any number of workers and envs per worker
-(``tests/test_distributed.py`` checks it bit for bit).
+A job's return depends only on its candidate, its seed and the env, bit for bit. float32 matrix products round
+differently for different shapes (a ``(1, in)`` row and a ``(K, in)`` block give different last bits), so the forward
+always has one shape per job: it is the grouped ``(G, K, in) @ (G, in, out)`` product over the candidates that have a
+busy slot, with episode ``k`` of a candidate always in row ``k`` of its group (rows without a busy slot are computed
+and ignored). Neither the slot a job ran in, nor its worker, nor the other jobs there change its arithmetic; that is
+what makes a run the same for any number of workers and envs per worker (``tests/test_distributed.py`` checks it bit
+for bit), at the cost of some wasted rows when a worker holds only part of a candidate's episodes.
 """
 
 from __future__ import annotations
@@ -157,6 +160,27 @@ def make_slots(env: str | Callable[[], gym.Env], n: int, vectorized: bool = Fals
     return GymSlots(env, n)
 
 
+class _GroupLayout:
+    """
+    The grouped forward of the busy slots: one ``(K, in)`` block per candidate with a busy slot, each busy slot's
+    observation in the row of its episode. Rebuilt only when the busy slots change (at episode ends).
+    """
+
+    def __init__(
+        self, policy: ParameterPolicy, table: th.Tensor, n_episodes: int, candidates: np.ndarray, episodes: np.ndarray
+    ) -> None:
+        groups, group_of_slot = np.unique(candidates, return_inverse=True)
+        self.policy = policy
+        self.rows = (th.as_tensor(group_of_slot.reshape(-1)), th.as_tensor(episodes))
+        self.views = policy.layer_views(table[th.as_tensor(groups)])
+        self.inputs = th.zeros(len(groups), n_episodes, policy.obs_dim)
+
+    def forward(self, features: th.Tensor) -> th.Tensor:
+        """Network outputs ``(n_busy, action_dim)`` for the busy slots' features ``(n_busy, obs_dim)``."""
+        self.inputs[self.rows] = features
+        return self.policy.forward_layers(self.views, self.inputs)[self.rows]
+
+
 def run_jobs(
     policy: ParameterPolicy,
     slots: Slots,
@@ -188,12 +212,12 @@ def run_jobs(
     busy = np.arange(n_busy)  # the slots running a job
     slot_task = np.arange(n_busy)  # the position in ``jobs`` each busy slot runs
     next_task = n_busy
+    job_candidate, job_episode = np.divmod(np.asarray(jobs), n_episodes)
     obs = slots.reset_slots(busy, seeds[slot_task])
-    views = policy.layer_views(table[th.as_tensor(jobs[slot_task] // n_episodes)])
+    layout = _GroupLayout(policy, table, n_episodes, job_candidate[slot_task], job_episode[slot_task])
     with th.no_grad():
         while busy.size:
-            features = policy.obs_to_features(obs)
-            actions = policy.to_env_actions(policy.forward_layers(views, features.unsqueeze(1)).reshape(busy.size, -1))
+            actions = policy.to_env_actions(layout.forward(policy.obs_to_features(obs)))
             obs, rewards, dones, step_infos = slots.step_slots(busy, actions)
             returns[slot_task] += rewards
             lengths[slot_task] += 1
@@ -218,7 +242,7 @@ def run_jobs(
             keep[ended[n_new:]] = False
             busy, slot_task, obs = busy[keep], slot_task[keep], obs[keep]
             if busy.size:
-                views = policy.layer_views(table[th.as_tensor(jobs[slot_task] // n_episodes)])
+                layout = _GroupLayout(policy, table, n_episodes, job_candidate[slot_task], job_episode[slot_task])
     return ChunkResult(
         jobs=np.asarray(jobs), returns=returns, lengths=lengths, infos=infos, seconds=time.perf_counter() - start
     )
