@@ -292,7 +292,7 @@ def test_save_load_with_evaluator_and_exact_resume(tmp_path, two_workers):
     assert model._n_updates == 1 and model.num_timesteps == ITER + 2 * 1600  # stopped after batch 4 of 6
     path = tmp_path / f"c_{ITER + 1600}_steps.zip"
     assert path.exists()
-    assert "evaluator" not in VBPPE.load(path).__dict__ or VBPPE.load(path).evaluator is None
+    assert VBPPE.load(path).evaluator is None  # models hold no evaluator
 
     resumed = VBPPE.load(path, evaluator=two_workers)  # no env: the evaluator runs the episodes
     resumed.learn(2 * ITER, reset_num_timesteps=False, log_interval=None)

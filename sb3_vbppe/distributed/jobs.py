@@ -140,6 +140,12 @@ class PendulumSlots:
 VECTORIZED_SLOTS: dict[str, Callable[[int], Slots]] = {"Pendulum-v1": PendulumSlots}
 
 
+def check_vectorized(env: str | Callable[[], gym.Env], vectorized: bool) -> None:
+    """Raise ``ValueError`` if ``vectorized`` is asked for an env without a numpy batch version."""
+    if vectorized and (not isinstance(env, str) or env not in VECTORIZED_SLOTS):
+        raise ValueError(f"vectorized=True needs an env id with a numpy batch version {sorted(VECTORIZED_SLOTS)}, got {env!r}")
+
+
 def make_slots(env: str | Callable[[], gym.Env], n: int, vectorized: bool = False) -> Slots:
     """
     A worker's ``n`` env slots.
@@ -148,11 +154,9 @@ def make_slots(env: str | Callable[[], gym.Env], n: int, vectorized: bool = Fals
     :param n: number of slots (envs per worker)
     :param vectorized: use the numpy batch implementation of ``env`` (:data:`VECTORIZED_SLOTS`)
     """
+    check_vectorized(env, vectorized)
     if vectorized:
-        if not isinstance(env, str) or env not in VECTORIZED_SLOTS:
-            raise ValueError(
-                f"vectorized=True needs an env id with a numpy batch version {sorted(VECTORIZED_SLOTS)}, got {env!r}"
-            )
+        assert isinstance(env, str)
         return VECTORIZED_SLOTS[env](n)
     if isinstance(env, str):
         env_id = env

@@ -31,7 +31,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_vbppe.common.evaluation import Evaluator, PopulationResult, job_seeds, report_finished_episodes
 from sb3_vbppe.common.validation import check_int, check_real
-from sb3_vbppe.distributed.jobs import VECTORIZED_SLOTS, ChunkResult, make_slots, run_jobs
+from sb3_vbppe.distributed.jobs import ChunkResult, check_vectorized, make_slots, run_jobs
 
 if TYPE_CHECKING:
     from sb3_vbppe.common.base import ParameterExplorationAlgorithm
@@ -150,10 +150,7 @@ class RayEvaluator(Evaluator):
         self.timeout = check_real("timeout", timeout, low=0.0, low_inclusive=False)
         self.start_timeout = check_real("start_timeout", start_timeout, low=0.0, low_inclusive=False)
         num_cpus_per_worker = check_real("num_cpus_per_worker", num_cpus_per_worker, low=0.0, low_inclusive=False)
-        if vectorized and (not isinstance(env, str) or env not in VECTORIZED_SLOTS):
-            raise ValueError(
-                f"vectorized=True needs an env id with a numpy batch version {sorted(VECTORIZED_SLOTS)}, got {env!r}"
-            )
+        check_vectorized(env, vectorized)
         try:
             import ray
         except ImportError as error:  # pragma: no cover - depends on the extra
