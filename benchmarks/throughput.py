@@ -20,6 +20,7 @@ paper's full experiment (both algorithms, 10 seeds, 1000 iterations) from the me
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import platform
 import statistics
@@ -37,6 +38,7 @@ from stable_baselines3.common.env_util import make_vec_env
 import sb3_vbppe.common.base as base_module
 from sb3_vbppe import EPHERW, VBPPE
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
+from sb3_vbppe.common.batched import BatchedNetwork
 from sb3_vbppe.common.rollout import _ParameterLayout
 from sb3_vbppe.envs import make_vec_pendulum
 
@@ -69,13 +71,41 @@ def rate_bare_ceiling(rounds: int) -> float:
     env, policy = model.env, model.policy
     assert env is not None
     candidates = model.search_distribution.sample(J, model.rng.generator).float()
-    layout = _ParameterLayout(candidates, K, np.repeat(np.arange(J), K))
+    layout = _ParameterLayout(policy, candidates, K, np.repeat(np.arange(J), K))
     obs = env.reset()
     start = time.perf_counter()
-    with th.no_grad():
-        for _ in range(rounds * EPISODE):
-            actions = policy.to_env_actions(layout.forward(policy, policy.obs_to_features(obs)))  # type: ignore[arg-type]
-            obs, _, _, _ = env.step(actions)
+    for _ in range(rounds * EPISODE):
+        actions = policy.to_env_actions(layout.forward(policy.obs_to_array(obs)))  # type: ignore[arg-type]
+        obs, _, _, _ = env.step(actions)
+    return rounds * ITERATION_STEPS / (time.perf_counter() - start)
+
+
+def rate_plain_numpy(rounds: int) -> float:
+    """
+    (d') The plain numpy ceiling: Pendulum-v1's dynamics and the same 3-40-40-1 tanh MLP per candidate group
+    (``(26, 26, 3) @ (26, 3, 40)`` and so on, float32, ``np.tanh``), one loop, no SB3, no VecEnv, no bookkeeping.
+    """
+    rng = np.random.default_rng(0)
+    widths = [3, *POLICY_KWARGS["net_arch"], 1]
+    layers = [
+        (rng.normal(size=(J, n_in, n_out)).astype(np.float32), rng.normal(size=(J, 1, n_out)).astype(np.float32))
+        for n_in, n_out in itertools.pairwise(widths)
+    ]
+    n = J * K
+    start = time.perf_counter()
+    for _ in range(rounds):
+        theta, theta_dot = rng.uniform(-np.pi, np.pi, n), rng.uniform(-1.0, 1.0, n)
+        for _ in range(EPISODE):
+            obs = np.empty((n, 3), dtype=np.float32)
+            obs[:, 0], obs[:, 1], obs[:, 2] = np.cos(theta), np.sin(theta), theta_dot
+            hidden = obs.reshape(J, K, 3)
+            for weight, bias in layers:
+                hidden = np.matmul(hidden, weight) + bias
+                np.tanh(hidden, out=hidden)
+            u = np.clip(2.0 * hidden.reshape(n), -2.0, 2.0)
+            _costs = (((theta + np.pi) % (2 * np.pi)) - np.pi) ** 2 + 0.1 * theta_dot**2 + 0.001 * u**2
+            theta_dot = np.clip(theta_dot + (15.0 * np.sin(theta) + 3.0 * u) * 0.05, -8.0, 8.0)
+            theta = theta + theta_dot * 0.05
     return rounds * ITERATION_STEPS / (time.perf_counter() - start)
 
 
@@ -132,8 +162,9 @@ def breakdown(algo: type[ParameterExplorationAlgorithm], iterations: int) -> dic
     env.step = timer.wrap("env", env.step)  # type: ignore[method-assign]
     env.reset = timer.wrap("env", env.reset)  # type: ignore[method-assign]
     policy = model.policy
-    policy.obs_to_features = timer.wrap("forward", policy.obs_to_features)  # type: ignore[method-assign]
-    policy.forward_layers = timer.wrap("forward", policy.forward_layers)  # type: ignore[method-assign]
+    policy.obs_to_array = timer.wrap("forward", policy.obs_to_array)  # type: ignore[method-assign]
+    original_call = BatchedNetwork.__call__
+    BatchedNetwork.__call__ = timer.wrap("forward", original_call)  # type: ignore[method-assign]
     policy.to_env_actions = timer.wrap("forward", policy.to_env_actions)  # type: ignore[method-assign]
     original_solve = base_module.solve_temperature
     base_module.solve_temperature = timer.wrap("update: temperature solve", original_solve)  # type: ignore[assignment]
@@ -148,6 +179,7 @@ def breakdown(algo: type[ParameterExplorationAlgorithm], iterations: int) -> dic
         total = time.perf_counter() - start
     finally:
         base_module.solve_temperature = original_solve
+        BatchedNetwork.__call__ = original_call  # type: ignore[method-assign]
     t = {key: value / iterations for key, value in timer.totals.items()}
     update = sum(v for k, v in t.items() if k.startswith("update"))
     return {
@@ -175,6 +207,7 @@ def main() -> None:
         "(b) VBPPE, DummyVecEnv x676": lambda: rate_algo(lambda: make_vec_env("Pendulum-v1", n_envs=J * K, seed=0), 1),
         "(c) VBPPE, vectorised Pendulum": lambda: rate_algo(lambda: make_vec_pendulum(J * K, seed=0), 10),
         "(d) ceiling: vec Pendulum + grouped forward": lambda: rate_bare_ceiling(10),
+        "(d') ceiling: plain numpy loop": lambda: rate_plain_numpy(10),
         "(e) ceiling: DummyVecEnv x676 env only": lambda: rate_dummy_env_only(EPISODE),
     }
     rates: dict[str, list[float]] = defaultdict(list)
@@ -183,7 +216,7 @@ def main() -> None:
             rates[name].append(measure())
             print(f"repeat {repeat + 1}/{args.repeats}  {name:45s} {rates[name][-1]:12,.0f} steps/s", flush=True)
     median = {name: statistics.median(values) for name, values in rates.items()}
-    a, b, c, d, e = (median[name] for name in measurements)
+    a, b, c, d, d_plain, e = (median[name] for name in measurements)
 
     lines = [
         f"Machine: {platform.platform()}, {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), "
@@ -199,7 +232,7 @@ def main() -> None:
     lines += [
         "",
         f"Ratios of medians: **c/a = {c / a:,.0f}** (target >= 300), **c/d = {c / d:.2f}** (target >= 0.7), "
-        f"**b/e = {b / e:.2f}** (target >= 0.7).",
+        f"**c/d' = {c / d_plain:.2f}** (target >= 0.8), **b/e = {b / e:.2f}** (target >= 0.7).",
         "",
     ]
     per_iteration = {}

@@ -91,13 +91,19 @@ def sample_standard_t(df: float, shape: tuple[int, ...], generator: th.Generator
     n_have = 0
     while n_have < n_needed:
         n_proposals = int((n_needed - n_have) / _POLAR_ACCEPTANCE * _POLAR_OVERDRAW) + 16
-        uv = th.rand((2, n_proposals), generator=generator, dtype=th.float64) * 2.0 - 1.0
-        u, v = uv[0], uv[1]
-        w = u * u + v * v
-        keep = (w <= 1.0) & (w > 0.0)
-        u, w = u[keep], w[keep]
-        accepted.append(u * th.sqrt(df * (th.pow(w, -2.0 / df) - 1.0) / w))
-        n_have += int(u.shape[0])
+        uv = th.rand((2, n_proposals), generator=generator, dtype=th.float64)
+        uv.mul_(2.0).sub_(1.0)
+        # The same IEEE operations as ``w = u*u + v*v; u * sqrt(df * (w**(-2/df) - 1) / w)`` on the kept pairs, in
+        # place, with numpy's (much faster) selection; the power stays torch's.
+        u, v = uv.numpy()
+        w = u * u
+        w += v * v
+        kept = np.flatnonzero((w <= 1.0) & (w > 0.0))
+        u_kept, w_kept = th.from_numpy(u.take(kept)), th.from_numpy(w.take(kept))
+        t = th.pow(w_kept, -2.0 / df)
+        t.sub_(1.0).mul_(df).div_(w_kept).sqrt_().mul_(u_kept)
+        accepted.append(t)
+        n_have += int(t.shape[0])
     if not accepted:
         return th.empty(shape, dtype=th.float64)
     return th.cat(accepted)[:n_needed].reshape(shape)

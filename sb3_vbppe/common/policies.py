@@ -28,6 +28,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
+from sb3_vbppe.common.batched import BatchedNetwork
 from sb3_vbppe.common.validation import check_int
 
 #: The paper's network (section IV): two hidden layers of 40 units with tanh.
@@ -109,6 +110,10 @@ class ParameterPolicy(BasePolicy):
             assert isinstance(action_space, spaces.Discrete)
             self.action_dim = int(action_space.n)
         self.activation = activation_fn()
+        if isinstance(action_space, spaces.Box):
+            #: the ``Box`` bounds as :meth:`to_env_actions` uses them
+            self._low = action_space.low
+            self._half_range = 0.5 * (action_space.high - action_space.low)
         #: ``(in, out)`` of each linear layer, input to output
         widths = [self.obs_dim, *net_arch, self.action_dim]
         self.layer_sizes: list[tuple[int, int]] = list(itertools.pairwise(widths))
@@ -200,14 +205,36 @@ class ParameterPolicy(BasePolicy):
         obs = th.as_tensor(observation, device=self.device)
         return self.extract_features(obs, self.features_extractor).float()
 
-    def to_env_actions(self, outputs: th.Tensor) -> np.ndarray:
+    def obs_to_array(self, observation: np.ndarray) -> np.ndarray:
+        """
+        Batched raw observations to flat float32 features ``(n, obs_dim)`` as a numpy array (the rollouts' input);
+        the same values as :meth:`obs_to_features`, without a round trip through torch for ``Box`` observations.
+        """
+        if isinstance(self.observation_space, spaces.Box):
+            array = np.asarray(observation, dtype=np.float32)
+            return array.reshape(array.shape[0], self.obs_dim)
+        return self.obs_to_features(observation).cpu().numpy()
+
+    def batched_network(self, params: th.Tensor | np.ndarray) -> BatchedNetwork:
+        """The numpy forward of the rollouts for a ``(G, D)`` parameter table (see :mod:`sb3_vbppe.common.batched`)."""
+        return BatchedNetwork(self, params)
+
+    def to_env_actions(self, outputs: th.Tensor | np.ndarray) -> np.ndarray:
         """
         Network outputs ``(n, action_dim)`` to actions a VecEnv accepts: unscaled to the ``Box`` bounds, or the argmax.
         """
+        if isinstance(outputs, th.Tensor):
+            outputs = outputs.cpu().numpy()
         if isinstance(self.action_space, spaces.Box):
-            scaled = outputs.cpu().numpy().reshape((-1, *self.action_space.shape))
-            return self.unscale_action(scaled).astype(self.action_space.dtype, copy=False)
-        return outputs.argmax(dim=-1).cpu().numpy()
+            # SB3's unscale_action, low + 0.5 (a + 1) (high - low), with the same rounding (halving is exact), in place
+            actions = outputs.reshape((-1, *self.action_space.shape)) + 1.0
+            if actions.dtype == self._half_range.dtype:
+                actions *= self._half_range
+                actions += self._low
+            else:
+                actions = actions * self._half_range + self._low
+            return actions.astype(self.action_space.dtype, copy=False)
+        return outputs.argmax(axis=-1)
 
     # --- acting -----------------------------------------------------------------------------------------------------
 

@@ -54,6 +54,8 @@ class EpisodeScheduler:
         self.slot_length = np.zeros(n_envs, dtype=np.int64)
         self.next_job = n_envs
         self.n_done = 0
+        #: number of slots without a job
+        self.n_idle = 0
 
     @property
     def finished(self) -> bool:
@@ -72,10 +74,16 @@ class EpisodeScheduler:
         :param dones: episode ends (terminated or truncated), shape ``(n_envs,)``
         :return: ``(slots, candidates)``: the slots that start a new job and the candidate each now runs
         """
-        active = self.slot_job >= 0
-        self.slot_return += np.where(active, rewards, 0.0)
-        self.slot_length += active
-        ended = np.flatnonzero(dones & active)
+        if self.n_idle == 0:
+            # Every slot is busy (always, until the first slot runs out of jobs): no masking.
+            self.slot_return += rewards
+            self.slot_length += 1
+            ended = np.flatnonzero(dones)
+        else:
+            active = self.slot_job >= 0
+            self.slot_return += np.where(active, rewards, 0.0)
+            self.slot_length += active
+            ended = np.flatnonzero(dones & active)
         if ended.size == 0:
             return ended, ended
         jobs = self.slot_job[ended]
@@ -90,6 +98,7 @@ class EpisodeScheduler:
         new_jobs = np.arange(self.next_job, self.next_job + n_new)
         self.slot_job[starting] = new_jobs
         self.slot_job[ended[n_new:]] = IDLE
+        self.n_idle += ended.size - n_new
         self.next_job += n_new
         return starting, new_jobs // self.n_episodes
 
@@ -101,13 +110,16 @@ class _ParameterLayout:
     * **grouped**: when ``n_envs`` is a multiple of ``K`` and every block of ``K`` consecutive slots runs one candidate
       (always the case for equal-length episodes), the forward is ``(G, K, in) @ (G, in, out)`` with one weight matrix
       per group (``G = n_envs / K``), which reads ``K`` times less weight memory;
-    * **per slot**: otherwise ``(n_envs, 1, in) @ (n_envs, in, out)`` from a ``(n_envs, D)`` table.
+    * **per slot**: otherwise ``(n_envs, 1, in) @ (n_envs, in, out)``, one parameter row per slot.
 
     The layout is rebuilt only when some slot changes candidate (at episode ends), never per step.
     """
 
-    def __init__(self, candidates: th.Tensor, n_episodes: int, slot_candidates: np.ndarray) -> None:
-        self.candidates = candidates
+    def __init__(
+        self, policy: ParameterPolicy, candidates: th.Tensor | np.ndarray, n_episodes: int, slot_candidates: np.ndarray
+    ) -> None:
+        self.policy = policy
+        self.candidates = candidates.detach().cpu().numpy() if isinstance(candidates, th.Tensor) else candidates
         self.group = n_episodes if GROUPED_FORWARD and slot_candidates.shape[0] % n_episodes == 0 else 0
         #: the candidate whose parameters each slot uses (idle slots keep their last one)
         self.slot_source = slot_candidates.copy()
@@ -122,8 +134,7 @@ class _ParameterLayout:
     def _rebuild(self) -> None:
         self.grouped = self._groupable()
         index = self.slot_source[:: self.group] if self.grouped else self.slot_source
-        self.params = self.candidates[th.as_tensor(index, device=self.candidates.device)]
-        self.views: list[tuple[th.Tensor, th.Tensor]] | None = None
+        self.network = self.policy.batched_network(self.candidates[index])
 
     def assign(self, slots: np.ndarray, new_candidates: np.ndarray) -> None:
         """Slots ``slots`` now run ``new_candidates``."""
@@ -131,19 +142,15 @@ class _ParameterLayout:
         if self.grouped or self._groupable():
             self._rebuild()  # G rows (or the switch between layouts)
         else:
-            # Per-slot layout: rewrite just these rows, in place, so the layer views stay valid.
-            device = self.candidates.device
-            self.params[th.as_tensor(slots, device=device)] = self.candidates[th.as_tensor(new_candidates, device=device)]
+            self.network.set_rows(slots, self.candidates[new_candidates])  # per slot: just these rows
 
-    def forward(self, policy: ParameterPolicy, features: th.Tensor) -> th.Tensor:
-        """Network outputs ``(n_envs, action_dim)`` for flat observations ``(n_envs, obs_dim)``, one batched pass."""
-        n_envs = features.shape[0]
-        if self.views is None:
-            self.views = policy.layer_views(self.params)
+    def forward(self, features: np.ndarray) -> np.ndarray:
+        """Network outputs ``(n_envs, action_dim)`` for flat float32 observations ``(n_envs, obs_dim)``."""
+        n_envs, obs_dim = features.shape
         if self.grouped:
-            outputs = policy.forward_layers(self.views, features.view(-1, self.group, features.shape[1]))
+            outputs = self.network(features.reshape(-1, self.group, obs_dim))
         else:
-            outputs = policy.forward_layers(self.views, features.unsqueeze(1))
+            outputs = self.network(features.reshape(n_envs, 1, obs_dim))
         return outputs.reshape(n_envs, -1)
 
 
@@ -172,28 +179,27 @@ def evaluate_population(
     policy = algo.policy
     n_envs = env.num_envs
     scheduler = EpisodeScheduler(candidates.shape[0], n_episodes, n_envs)
-    layout = _ParameterLayout(candidates, n_episodes, scheduler.slot_candidates())
+    layout = _ParameterLayout(policy, candidates, n_episodes, scheduler.slot_candidates())
     vec_normalize = algo.get_vec_normalize_env()
 
     env.seed(env_seed)
     obs = env.reset()
-    with th.no_grad():
-        while not scheduler.finished:
-            actions = policy.to_env_actions(layout.forward(policy, policy.obs_to_features(obs)))  # type: ignore[arg-type]
+    while not scheduler.finished:
+        actions = policy.to_env_actions(layout.forward(policy.obs_to_array(obs)))  # type: ignore[arg-type]
 
-            new_obs, rewards, dones, infos = env.step(actions)
-            algo.num_timesteps += n_envs
-            callback.update_locals(locals())
-            if not callback.on_step():
-                return None
-            # Episode statistics only appear in the infos of finished episodes: pass just those (O(1) per step).
+        new_obs, rewards, dones, infos = env.step(actions)
+        algo.num_timesteps += n_envs
+        callback.update_locals(locals())
+        if not callback.on_step():
+            return None
+        # Episode statistics only appear in the infos of finished episodes: pass just those (O(1) per step).
+        if dones.any():
             ended = np.flatnonzero(dones)
-            if ended.size:
-                algo._update_info_buffer([infos[i] for i in ended], dones[ended])
+            algo._update_info_buffer([infos[i] for i in ended], dones[ended])
 
-            raw_rewards = rewards if vec_normalize is None else vec_normalize.get_original_reward()
-            slots, new_candidates = scheduler.step(np.asarray(raw_rewards, dtype=np.float64), np.asarray(dones, dtype=bool))
-            if slots.size:
-                layout.assign(slots, new_candidates)
-            obs = new_obs
+        raw_rewards = rewards if vec_normalize is None else vec_normalize.get_original_reward()
+        slots, new_candidates = scheduler.step(np.asarray(raw_rewards, dtype=np.float64), np.asarray(dones, dtype=bool))
+        if slots.size:
+            layout.assign(slots, new_candidates)
+        obs = new_obs
     return scheduler

@@ -24,7 +24,6 @@ from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
-import torch as th
 from gymnasium import spaces
 
 from sb3_vbppe.common.policies import ParameterPolicy
@@ -113,24 +112,22 @@ class PendulumSlots:
         self.observation_space = self.vec.observation_space
         self.action_space = self.vec.action_space
         self._actions = np.zeros((n, 1), dtype=np.float32)
+        #: the (empty) step infos of the pendulum: one shared dict, only read by :func:`run_jobs`
+        self._no_infos: list[dict[str, Any]] = [{}] * n
 
     def reset_slots(self, slots: np.ndarray, seeds: np.ndarray) -> np.ndarray:
-        for i, seed in zip(slots, seeds, strict=True):
-            # gymnasium: self.np_random = np.random.Generator(PCG64(SeedSequence(seed))); state = uniform(-high, high)
-            state = np.random.default_rng(int(seed)).uniform(low=-pendulum.INIT_HIGH, high=pendulum.INIT_HIGH)
-            self.vec.theta[i], self.vec.theta_dot[i] = state
-            self.vec.episode_steps[i] = 0
-            self.vec.episode_return[i] = 0.0
-        return self.vec._observe(slots)
+        return self.vec.reset_envs(slots, seeds)
 
     def step_slots(
         self, slots: np.ndarray, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
         self._actions[slots] = actions.reshape(len(slots), 1)
         self.vec.step_async(self._actions)
-        # VecPendulum auto-resets ended slots from its own generator; the next job's reset_slots overwrites them.
-        obs, rewards, dones, infos = self.vec.step_wait()
-        return np.asarray(obs)[slots], rewards[slots], dones[slots], [infos[i] for i in slots.tolist()]
+        obs, rewards, dones = self.vec._step_arrays()  # no auto-reset: the next job's reset_slots starts each slot
+        infos = self._no_infos[: slots.size]
+        if slots.size == self.num_slots:  # all busy: slots is arange(n)
+            return obs, rewards, dones, infos
+        return obs[slots], rewards[slots], dones[slots], infos
 
     def close(self) -> None:
         self.vec.close()
@@ -171,18 +168,17 @@ class _GroupLayout:
     """
 
     def __init__(
-        self, policy: ParameterPolicy, table: th.Tensor, n_episodes: int, candidates: np.ndarray, episodes: np.ndarray
+        self, policy: ParameterPolicy, table: np.ndarray, n_episodes: int, candidates: np.ndarray, episodes: np.ndarray
     ) -> None:
         groups, group_of_slot = np.unique(candidates, return_inverse=True)
-        self.policy = policy
-        self.rows = (th.as_tensor(group_of_slot.reshape(-1)), th.as_tensor(episodes))
-        self.views = policy.layer_views(table[th.as_tensor(groups)])
-        self.inputs = th.zeros(len(groups), n_episodes, policy.obs_dim)
+        self.rows = (group_of_slot.reshape(-1), np.asarray(episodes))
+        self.network = policy.batched_network(table[groups])
+        self.inputs = np.zeros((len(groups), n_episodes, policy.obs_dim), dtype=np.float32)
 
-    def forward(self, features: th.Tensor) -> th.Tensor:
+    def forward(self, features: np.ndarray) -> np.ndarray:
         """Network outputs ``(n_busy, action_dim)`` for the busy slots' features ``(n_busy, obs_dim)``."""
         self.inputs[self.rows] = features
-        return self.policy.forward_layers(self.views, self.inputs)[self.rows]
+        return self.network(self.inputs)[self.rows]
 
 
 def run_jobs(
@@ -207,7 +203,7 @@ def run_jobs(
     """
     start = time.perf_counter()
     n_jobs = len(jobs)
-    table = th.tensor(candidates, dtype=th.float32)  # a copy: the object store hands out read-only arrays
+    table = np.asarray(candidates, dtype=np.float32)
     returns = np.zeros(n_jobs)
     lengths = np.zeros(n_jobs, dtype=np.int64)
     infos: list[dict[str, Any]] = [{} for _ in range(n_jobs)]
@@ -219,34 +215,33 @@ def run_jobs(
     job_candidate, job_episode = np.divmod(np.asarray(jobs), n_episodes)
     obs = slots.reset_slots(busy, seeds[slot_task])
     layout = _GroupLayout(policy, table, n_episodes, job_candidate[slot_task], job_episode[slot_task])
-    with th.no_grad():
-        while busy.size:
-            actions = policy.to_env_actions(layout.forward(policy.obs_to_features(obs)))
-            obs, rewards, dones, step_infos = slots.step_slots(busy, actions)
-            returns[slot_task] += rewards
-            lengths[slot_task] += 1
-            ended = np.flatnonzero(dones)
-            if ended.size == 0:
-                continue
-            now = time.perf_counter() - start
-            for row in ended:
-                task = slot_task[row]
-                info = {k: v for k, v in step_infos[row].items() if k not in ("episode", "terminal_observation")}
-                info["episode"] = {"r": float(returns[task]), "l": int(lengths[task]), "t": round(now, 6)}
-                infos[task] = info
-            # Hand the next jobs to the slots that just finished; the rest go idle.
-            n_new = min(ended.size, n_jobs - next_task)
-            restarting = ended[:n_new]
-            slot_task[restarting] = np.arange(next_task, next_task + n_new)
-            next_task += n_new
-            if n_new:
-                obs = np.array(obs, copy=True)
-                obs[restarting] = slots.reset_slots(busy[restarting], seeds[slot_task[restarting]])
-            keep = np.ones(busy.size, dtype=bool)
-            keep[ended[n_new:]] = False
-            busy, slot_task, obs = busy[keep], slot_task[keep], obs[keep]
-            if busy.size:
-                layout = _GroupLayout(policy, table, n_episodes, job_candidate[slot_task], job_episode[slot_task])
+    while busy.size:
+        actions = policy.to_env_actions(layout.forward(policy.obs_to_array(obs)))
+        obs, rewards, dones, step_infos = slots.step_slots(busy, actions)
+        returns[slot_task] += rewards
+        lengths[slot_task] += 1
+        ended = np.flatnonzero(dones)
+        if ended.size == 0:
+            continue
+        now = time.perf_counter() - start
+        for row in ended:
+            task = slot_task[row]
+            info = {k: v for k, v in step_infos[row].items() if k not in ("episode", "terminal_observation")}
+            info["episode"] = {"r": float(returns[task]), "l": int(lengths[task]), "t": round(now, 6)}
+            infos[task] = info
+        # Hand the next jobs to the slots that just finished; the rest go idle.
+        n_new = min(ended.size, n_jobs - next_task)
+        restarting = ended[:n_new]
+        slot_task[restarting] = np.arange(next_task, next_task + n_new)
+        next_task += n_new
+        if n_new:
+            obs = np.array(obs, copy=True)
+            obs[restarting] = slots.reset_slots(busy[restarting], seeds[slot_task[restarting]])
+        keep = np.ones(busy.size, dtype=bool)
+        keep[ended[n_new:]] = False
+        busy, slot_task, obs = busy[keep], slot_task[keep], obs[keep]
+        if busy.size:
+            layout = _GroupLayout(policy, table, n_episodes, job_candidate[slot_task], job_episode[slot_task])
     return ChunkResult(
         jobs=np.asarray(jobs), returns=returns, lengths=lengths, infos=infos, seconds=time.perf_counter() - start
     )

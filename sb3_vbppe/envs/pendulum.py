@@ -65,63 +65,133 @@ class VecPendulum(VecEnv):
         )
         self.max_episode_steps = check_int("max_episode_steps", max_episode_steps, low=1)
         self.g = float(g)
-        self.theta = np.zeros(n_envs)
-        self.theta_dot = np.zeros(n_envs)
+        self._theta = np.zeros(n_envs)
+        self._theta_dot = np.zeros(n_envs)
+        self._sin_theta = np.zeros(n_envs)  # sin(theta) in float64, from the last observation, for the next step
         self.episode_steps = np.zeros(n_envs, dtype=np.int64)
         self.episode_return = np.zeros(n_envs)
         self._t_start = time.time()
         self._rng = np.random.default_rng()
         self._actions = np.zeros((n_envs, 1), dtype=np.float32)
+        self._scratch = np.empty(n_envs)  # float64 work array of the in-place step
+        #: the info dicts of the envs whose episode goes on, reused while they stay empty (see :meth:`step_wait`)
+        self._empty_infos: list[dict[str, Any]] = [{} for _ in range(n_envs)]
         if seed is not None:
             self.seed(seed)
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Angles ``(n_envs,)`` (float64), read-only: states change only through resets and steps."""
+        view = self._theta.view()
+        view.flags.writeable = False
+        return view
+
+    @property
+    def theta_dot(self) -> np.ndarray:
+        """Angular velocities ``(n_envs,)`` (float64), read-only."""
+        view = self._theta_dot.view()
+        view.flags.writeable = False
+        return view
 
     # --- dynamics ---------------------------------------------------------------------------------------------------
 
     def _observe(self, index: slice | np.ndarray = slice(None)) -> np.ndarray:
-        theta = self.theta[index]
+        """Observations of envs ``index``; also keeps their ``sin(theta)`` for the next step's dynamics."""
+        theta = self._theta[index]
+        sin_theta = np.sin(theta)
+        self._sin_theta[index] = sin_theta
         obs = np.empty((theta.shape[0], 3), dtype=np.float32)
         # float64 results rounded to float32 on output, exactly as gymnasium's np.array(..., dtype=np.float32)
         np.cos(theta, out=obs[:, 0], casting="same_kind")
-        np.sin(theta, out=obs[:, 1], casting="same_kind")
-        obs[:, 2] = self.theta_dot[index]
+        obs[:, 1] = sin_theta
+        obs[:, 2] = self._theta_dot[index]
         return obs
 
-    def _reset_envs(self, indices: np.ndarray) -> None:
+    def _set_states(self, indices: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """Start new episodes in envs ``indices`` from ``states`` ``(len(indices), 2)``; return their observations."""
+        self._theta[indices] = states[:, 0]
+        self._theta_dot[indices] = states[:, 1]
+        self.episode_steps[indices] = 0
+        self.episode_return[indices] = 0.0
+        return self._observe(indices)
+
+    def _reset_envs(self, indices: np.ndarray) -> np.ndarray:
         """New initial states for ``indices``, uniform in ``[-INIT_HIGH, INIT_HIGH]`` as in gymnasium."""
         if self._seeds[0] is not None:
             self._rng = np.random.default_rng(self._seeds[0])
             self._reset_seeds()
-        state = self._rng.uniform(low=-INIT_HIGH, high=INIT_HIGH, size=(indices.shape[0], 2))
-        self.theta[indices] = state[:, 0]
-        self.theta_dot[indices] = state[:, 1]
-        self.episode_steps[indices] = 0
-        self.episode_return[indices] = 0.0
+        return self._set_states(indices, self._rng.uniform(low=-INIT_HIGH, high=INIT_HIGH, size=(indices.shape[0], 2)))
+
+    def reset_envs(self, indices: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+        """
+        Start new episodes in envs ``indices``, env ``indices[i]`` from the initial state that gymnasium's
+        ``gym.make("Pendulum-v1").reset(seed=seeds[i])`` draws (``np.random.default_rng(seed)``, then one uniform
+        pair); the other envs are untouched.
+
+        :return: the observations of those envs, ``(len(indices), 3)``
+        """
+        states = np.array([np.random.default_rng(int(seed)).uniform(low=-INIT_HIGH, high=INIT_HIGH) for seed in seeds])
+        return self._set_states(np.asarray(indices), states.reshape(-1, 2))
 
     def reset(self) -> VecEnvObs:
-        self._reset_envs(np.arange(self.num_envs))
+        obs = self._reset_envs(np.arange(self.num_envs))
         self._reset_options()
         self.reset_infos = [{} for _ in range(self.num_envs)]
-        return self._observe()
+        return obs
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions).reshape(self.num_envs, 1)
 
-    def step_wait(self) -> VecEnvStepReturn:
-        theta, theta_dot = self.theta, self.theta_dot
-        # The same expressions, in the same dtypes, as PendulumEnv.step (u keeps the action's dtype, float32).
-        u = np.clip(self._actions, -MAX_TORQUE, MAX_TORQUE)[:, 0]
-        costs = angle_normalize(theta) ** 2 + 0.1 * theta_dot**2 + 0.001 * (u**2)
-        new_theta_dot = theta_dot + (3 * self.g / (2 * LENGTH) * np.sin(theta) + 3.0 / (MASS * LENGTH**2) * u) * DT
-        new_theta_dot = np.clip(new_theta_dot, -MAX_SPEED, MAX_SPEED)
-        self.theta = theta + new_theta_dot * DT
-        self.theta_dot = new_theta_dot
-        rewards = -costs
+    def _advance(self) -> np.ndarray:
+        """
+        One step of the dynamics for all pendulums, in place; returns the rewards (a new float64 array).
 
+        The same expressions, in the same dtypes and order of operations, as ``PendulumEnv.step`` (``u`` keeps the
+        action's dtype, float32), so every value is bit for bit gymnasium's; only the temporaries are reused.
+        """
+        theta, theta_dot, tmp = self._theta, self._theta_dot, self._scratch
+        u = np.clip(self._actions[:, 0], -MAX_TORQUE, MAX_TORQUE)
+        # costs = angle_normalize(theta) ** 2 + 0.1 * theta_dot**2 + 0.001 * (u**2)
+        costs = np.add(theta, np.pi)
+        np.remainder(costs, 2 * np.pi, out=costs)
+        np.subtract(costs, np.pi, out=costs)
+        np.square(costs, out=costs)
+        np.square(theta_dot, out=tmp)
+        np.multiply(tmp, 0.1, out=tmp)
+        costs += tmp
+        control = np.square(u)
+        control *= 0.001
+        costs += control
+        # theta_dot += (3 g / (2 l) sin(theta) + 3 / (m l^2) u) dt, clipped; theta += theta_dot dt
+        np.multiply(self._sin_theta, 3 * self.g / (2 * LENGTH), out=tmp)  # sin(theta), kept by _observe
+        np.multiply(u, 3.0 / (MASS * LENGTH**2), out=u)
+        tmp += u
+        np.multiply(tmp, DT, out=tmp)
+        theta_dot += tmp
+        np.clip(theta_dot, -MAX_SPEED, MAX_SPEED, out=theta_dot)
+        np.multiply(theta_dot, DT, out=tmp)
+        theta += tmp
+        return np.negative(costs, out=costs)
+
+    def _step_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One step without auto-reset and infos: ``(obs, rewards, dones)``; ended envs wait for a reset."""
+        rewards = self._advance()
         self.episode_steps += 1
         self.episode_return += rewards
-        dones = self.episode_steps >= self.max_episode_steps
-        obs = self._observe()
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        return self._observe(), rewards, self.episode_steps >= self.max_episode_steps
+
+    def step_wait(self) -> VecEnvStepReturn:
+        """
+        Step all pendulums. ``infos`` is a new list each step; an env whose episode goes on gets an empty dict, and
+        these empty dicts are reused from step to step (building 676 dicts was a fifth of the step's time). Any that
+        a consumer wrote into is replaced by a new empty one before the next step returns, so every info returned is
+        empty but for the episode ends'.
+        """
+        obs, rewards, dones = self._step_arrays()
+        empty = self._empty_infos
+        if any(empty):
+            empty[:] = [info if not info else {} for info in empty]
+        infos = empty.copy()
         ended = np.flatnonzero(dones)
         if ended.size:
             now = time.time()
@@ -135,8 +205,7 @@ class VecPendulum(VecEnv):
                         "t": round(now - self._t_start, 6),
                     },
                 }
-            self._reset_envs(ended)
-            obs[ended] = self._observe(ended)
+            obs[ended] = self._reset_envs(ended)
         return obs, rewards, dones, infos
 
     # --- the rest of the VecEnv interface ---------------------------------------------------------------------------
