@@ -42,6 +42,7 @@ from torch import nn
 from sb3_vbppe.common.distributions import SearchDistribution
 from sb3_vbppe.common.evaluation import Evaluator, InProcessEvaluator
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, MlpPolicy, ParameterPolicy, check_spaces
+from sb3_vbppe.common.reuse import ReuseBuffer
 from sb3_vbppe.common.temperature import TemperatureSolution, solve_temperature
 from sb3_vbppe.common.validation import check_int, check_real
 
@@ -100,6 +101,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     :param alpha: entropy coefficient in ``[0, 1]``; ``None`` means the paper's ``1 - 1/D``
     :param init_std: standard deviation of the initial ``N(0, init_std**2)`` per parameter, > 0 (the paper: 1)
     :param ensemble_size: ``M``, parameter vectors averaged when acting, >= 0; 0 acts with the mean parameters
+    :param reuse_iterations: ``L`` >= 0: also weight the samples of the last ``L`` iterations, importance-weighted
+        (paper section V.A, :mod:`sb3_vbppe.common.reuse`); 0 (default) is the paper's Algorithm 1
     :param policy_kwargs: passed to the policy (``net_arch``, ``activation_fn``)
     :param stats_window_size: episodes averaged for ``rollout/ep_rew_mean`` and ``rollout/ep_len_mean``
     :param tensorboard_log: TensorBoard log folder (``None``: no TensorBoard)
@@ -128,6 +131,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         alpha: float | None = None,
         init_std: float = 1.0,
         ensemble_size: int = DEFAULT_ENSEMBLE_SIZE,
+        reuse_iterations: int = 0,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -144,6 +148,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.alpha = alpha
         self.init_std = init_std
         self.ensemble_size = ensemble_size
+        self.reuse_iterations = reuse_iterations
         self._validate_hyperparameters()
         if seed is not None:
             check_int("seed", seed, low=0)
@@ -170,6 +175,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self._last_reward_estimate: tuple[np.ndarray, np.ndarray] | None = None
         #: raw episode returns ``(J, K)`` of the last completed iteration
         self._last_returns: np.ndarray | None = None
+        #: reused samples weighted in the last completed iteration
+        self._last_n_reused = 0
         self.evaluator: Evaluator | None = None
         if _init_setup_model:
             self._setup_model()
@@ -187,6 +194,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             check_real("alpha", self.alpha, 0.0, 1.0)
         check_real("init_std", self.init_std, low=0.0, low_inclusive=False)
         check_int("ensemble_size", self.ensemble_size, low=0)
+        check_int("reuse_iterations", self.reuse_iterations, low=0)
 
     def _check_n_envs(self, env: VecEnv) -> None:
         n_jobs = int(self.population_size) * int(self.n_eval_episodes)
@@ -211,6 +219,10 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.ess_bound = max(1.0, float(self.ess_fraction) * self.population_size)
         self.rng = GeneratorState(self.seed)
         self.search_distribution = self._make_search_distribution(n_params)
+        #: the last ``reuse_iterations`` iterations' samples (``None`` without reuse)
+        self.reuse_buffer = (
+            ReuseBuffer(self.reuse_iterations, self.population_size, n_params) if self.reuse_iterations > 0 else None
+        )
         self._draw_acting_ensemble(self.rng.generator)
         self.rng.commit()
 
@@ -228,11 +240,12 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         """Per-candidate ``(r_tilde, v_tilde)``, each ``(J,)``, from the returns ``(J, K)`` (Algorithm 1, line 8)."""
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", "search_distribution", "rng"], []
+        modules = ["policy", "search_distribution", "rng"]
+        return ([*modules, "reuse_buffer"] if self.reuse_buffer is not None else modules), []
 
     def _excluded_save_params(self) -> list[str]:
         # Models hold no evaluator, as they hold no env: load(path, evaluator=...) attaches one.
-        return [*super()._excluded_save_params(), "evaluator"]
+        return [*super()._excluded_save_params(), "evaluator", "reuse_buffer"]
 
     def set_evaluator(self, evaluator: Evaluator | None) -> None:
         """
@@ -286,6 +299,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         return dict(
             distribution={k: v.clone() for k, v in self.search_distribution.state_dict().items()},
             policy={k: v.clone() for k, v in self.policy.state_dict().items()},
+            reuse=None if self.reuse_buffer is None else {k: v.clone() for k, v in self.reuse_buffer.state_dict().items()},
             n_updates=self._n_updates,
             last=(self._last_solution, self._last_reward_estimate, self._last_returns),
         )
@@ -293,6 +307,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     def _restore(self, snapshot: dict[str, Any]) -> None:
         self.search_distribution.load_state_dict(snapshot["distribution"])
         self.policy.load_state_dict(snapshot["policy"])
+        if self.reuse_buffer is not None:
+            self.reuse_buffer.load_state_dict(snapshot["reuse"])
         self.rng.rollback()  # num_timesteps is not rolled back: the steps were taken
         self._n_updates = snapshot["n_updates"]
         self._last_solution, self._last_reward_estimate, self._last_returns = snapshot["last"]
@@ -330,10 +346,22 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
 
         # Line 8: mean-reward posterior per candidate (eqs. 7, 8).
         r_tilde, v_tilde = self._reward_estimate(result.returns)
-        # Lines 10-12: c2, beta, c1 and the weights (eqs. 10-14).
-        solution = solve_temperature(r_tilde, v_tilde, log_prob, self.alpha_, self.kl_bound, self.ess_bound)
+        if self.reuse_buffer is None:
+            # Lines 10-12: c2, beta, c1 and the weights (eqs. 10-14).
+            solution = solve_temperature(r_tilde, v_tilde, log_prob, self.alpha_, self.kl_bound, self.ess_bound)
+            samples = theta.numpy()
+            self._last_n_reused = 0
+        else:
+            # The same, over this iteration's and the reused samples, with H^ = H + log p - log q (section V.A).
+            pooled = self.reuse_buffer.pool(self.search_distribution, theta.numpy(), log_prob, r_tilde, v_tilde)
+            solution = solve_temperature(
+                pooled.r_tilde, pooled.v_tilde, pooled.log_prob, self.alpha_, self.kl_bound, self.ess_bound, pooled.log_ratio
+            )
+            samples = pooled.theta
+            self._last_n_reused = pooled.n_reused
+            self.reuse_buffer.add(theta.numpy(), log_prob, r_tilde, v_tilde)
         # Line 13: update p(theta) with w = J * w_tilde (eq. 6), then draw the acting ensemble.
-        self.search_distribution.update(theta.numpy(), self.population_size * solution.weights)
+        self.search_distribution.update(samples, self.population_size * solution.weights)
         self._draw_acting_ensemble(generator)
 
         self._n_updates += 1
@@ -399,6 +427,12 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             path.seek(0)
         ensemble_size = kwargs.pop("ensemble_size", None)
         evaluator = kwargs.pop("evaluator", None)
+        saved_reuse = data.get("reuse_iterations", 0)
+        if "reuse_iterations" in kwargs and kwargs["reuse_iterations"] != saved_reuse:
+            raise ValueError(
+                f"reuse_iterations cannot change at load time (saved: {saved_reuse}, asked: {kwargs['reuse_iterations']}): "
+                "the reuse buffer is part of the saved search state"
+            )
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if ensemble_size is not None and ensemble_size != model.ensemble_size:
             model.set_ensemble_size(ensemble_size)
@@ -497,6 +531,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             self.logger.record("train/c1", solution.c1)
             self.logger.record("train/kl", solution.kl)
             self.logger.record("train/ess", solution.ess)
+            if self.reuse_iterations:
+                self.logger.record("train/reused_samples", self._last_n_reused)
             self.logger.record("train/solve_status", solution.status, exclude="tensorboard")
             self.logger.record("train/reward_mean", float(np.mean(estimate[0])))
             self.logger.record("train/reward_var_mean", float(np.mean(estimate[1])))

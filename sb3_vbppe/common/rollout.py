@@ -3,8 +3,9 @@ The rollout engine: evaluate a population of ``J`` parameter vectors for ``K`` c
 
 A scheduler hands ``(candidate, episode)`` jobs to env slots as they free up, so ``n_envs`` can be anything from 1 to
 ``J * K`` and episodes may have different lengths. Every VecEnv step makes **one** batched forward in which each slot
-uses its own candidate's weights (a ``(n_envs, D)`` slot-parameter table, rewritten only for the slots whose episode
-just ended). The SB3 contract of ``collect_rollouts`` is kept step by step: ``num_timesteps += n_envs``,
+uses its own candidate's weights (the numpy :class:`~sb3_vbppe.common.batched.BatchedNetwork`, one row per group of
+``K`` slots or per slot, rewritten only for the slots whose episode just ended).
+The SB3 contract of ``collect_rollouts`` is kept step by step: ``num_timesteps += n_envs``,
 ``callback.update_locals(locals())``, ``callback.on_step()`` (stop at once on False), ``_update_info_buffer``.
 
 Fitness is the raw, undiscounted episode return: under ``VecNormalize`` the original rewards, never normalised ones.

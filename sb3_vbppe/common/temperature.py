@@ -20,6 +20,13 @@ and KL budget (eqs. 9-14)"), are ``c1 <= kl_bound`` and ``ESS >= ess_bound``: ``
 and stops at the first point where the ESS bound would be broken. Because ``beta*(c1)`` is increasing, that line
 search over ``c1`` is a search over ``beta`` between ``beta*(0)`` and ``beta*(kl_bound)``: both ends are bisections on
 ``log beta``, the first violation is found by a short scan along the path and pinned by another bisection.
+
+**Reused samples** (paper section V.A, ``docs/algorithm.md`` section 10): candidates drawn from earlier distributions
+``q_j`` enter with ``H^_j = H_j + rho_j``, ``rho_j = log p(theta_j) - log q_j(theta_j)`` (``log p_j`` then is the
+*current* log-density of every sample, and ``rho = 0`` for the current candidates). The sample estimate of
+``KL(q || p)`` becomes ``KL(w_tilde || uniform) - sum_j w_tilde_j rho_j``; with it, ``L(beta)`` above is unchanged
+in form and still increasing, and everything else (``F``, the ESS over all ``N`` samples, the line search) is as
+without reuse.
 """
 
 from __future__ import annotations
@@ -70,7 +77,8 @@ class TemperatureSolution:
     :ivar beta: inverse temperature (units: 1 / return)
     :ivar c1: KL budget actually used, ``0 <= c1 <= kl_bound``
     :ivar weights: normalised weights ``w_tilde`` (eq. 12), shape ``(J,)``, summing to 1
-    :ivar kl: ``KL(w_tilde || uniform)`` in nats, in ``[0, log J]``
+    :ivar kl: the sample estimate of ``KL(q || p)`` in nats: ``KL(w_tilde || uniform)``, in ``[0, log J]``, without
+        reused samples; minus ``sum w_tilde rho`` with them
     :ivar ess: effective sample size ``1 / sum w_tilde**2``, in ``[1, J]``
     :ivar objective: ``F(beta)`` of eq. (10) at the solution (units: return)
     :ivar c2: ``mean_j log p_j`` (eq. 13)
@@ -129,6 +137,7 @@ def solve_temperature(
     alpha: float,
     kl_bound: float,
     ess_bound: float,
+    log_ratio: np.ndarray | None = None,
 ) -> TemperatureSolution:
     """
     Choose ``beta`` and ``c1`` (eq. 14 as read in ``docs/algorithm.md``, section "Temperature and KL budget
@@ -149,6 +158,9 @@ def solve_temperature(
     :param alpha: entropy coefficient in ``[0, 1]`` (the paper: ``1 - 1/D``)
     :param kl_bound: ``delta_KL`` > 0, the bound on ``c1`` (the paper: 0.5)
     :param ess_bound: ``delta_ESS`` in ``[1, J]``, the lower bound on the ESS (the paper: ``J / 2``)
+    :param log_ratio: importance log-ratios ``rho_j = log p(theta_j) - log q_j(theta_j)`` of samples drawn from
+        earlier distributions ``q_j`` (0 for the current candidates), shape ``(J,)``; ``None``: all drawn from ``p``
+        (the paper's Algorithm 1; then ``J`` here is the number of all samples, reused ones included)
     :return: the :class:`TemperatureSolution`
     """
     r = check_array("r_tilde", r_tilde, ndim=1)
@@ -162,6 +174,7 @@ def solve_temperature(
     alpha = check_real("alpha", alpha, 0.0, 1.0)
     kl_bound = check_real("kl_bound", kl_bound, low=0.0, low_inclusive=False)
     ess_bound = check_real("ess_bound", ess_bound, 1.0, float(n))
+    rho = None if log_ratio is None else check_array("log_ratio", log_ratio, ndim=1, length=n)
 
     # Work in normalised units, b = beta * scale: shift the returns so the best is 0 (this keeps full precision in the
     # differences between the leading candidates, which decide the weights at large beta, also for returns like
@@ -179,20 +192,26 @@ def solve_temperature(
     logp_c = logp - c2
     entropy_coef = 1.0 - alpha
     lo, hi = -math.log(BETA_RANGE), math.log(BETA_RANGE)
+    # The beta-independent part of H (eq. 11), plus the importance log-ratios of reused samples.
+    offset = -entropy_coef * logp_c if rho is None else rho - entropy_coef * logp_c
 
     def log_weights_at(x: float) -> np.ndarray:
         """``H_j`` at ``b = exp(x)``, up to a constant (eq. 11)."""
         b = math.exp(x)
-        return b * r_n + 0.5 * b * b * v_n_c - entropy_coef * logp_c
+        return b * r_n + 0.5 * b * b * v_n_c + offset
 
     def weights_at(x: float) -> np.ndarray:
         return _softmax(log_weights_at(x))
+
+    def kl_estimate(w: np.ndarray) -> float:
+        """The sample estimate of ``KL(q || p)`` for weights ``w`` (module docstring)."""
+        return _kl_to_uniform(w) if rho is None else _kl_to_uniform(w) - float(w @ rho)
 
     def lagrangian(x: float) -> float:
         """``L(beta)`` of the first-order condition (module docstring); ``beta**2 v = b**2 v_n``."""
         b = math.exp(x)
         w = weights_at(x)
-        return _kl_to_uniform(w) + 0.5 * b * b * float(w @ v_n) + entropy_coef * float(w @ logp_c)
+        return kl_estimate(w) + 0.5 * b * b * float(w @ v_n) + entropy_coef * float(w @ logp_c)
 
     def ess_at(x: float) -> float:
         w = weights_at(x)
@@ -231,7 +250,7 @@ def solve_temperature(
         beta=beta,
         c1=float(c1),
         weights=w,
-        kl=_kl_to_uniform(w),
+        kl=kl_estimate(w),
         ess=1.0 / float(w @ w),
         objective=float(objective),
         c2=c2,

@@ -38,6 +38,8 @@ class EPHERW(ParameterExplorationAlgorithm):
     :param min_std: floor on the per-parameter standard deviation, >= 0 (the paper's baseline: 1e-3)
     :param init_std: standard deviation of the initial Gaussian (the paper: 1)
     :param ensemble_size: ``M``, parameter vectors averaged when acting; 0: act with the mean parameters
+    :param reuse_iterations: ``L``: also weight the last ``L`` iterations' samples by importance sampling (paper
+        section V.A, ``docs/algorithm.md`` section 10); 0 (default): the paper's algorithm
     :param policy_kwargs: ``net_arch`` and ``activation_fn``
     :param stats_window_size: window of the episode statistics in the logs
     :param tensorboard_log: TensorBoard log folder
@@ -64,6 +66,7 @@ class EPHERW(ParameterExplorationAlgorithm):
         min_std: float = 0.0,
         init_std: float = 1.0,
         ensemble_size: int = DEFAULT_ENSEMBLE_SIZE,
+        reuse_iterations: int = 0,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -84,6 +87,7 @@ class EPHERW(ParameterExplorationAlgorithm):
             alpha=alpha,
             init_std=init_std,
             ensemble_size=ensemble_size,
+            reuse_iterations=reuse_iterations,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,

@@ -52,6 +52,8 @@ class VBPPE(ParameterExplorationAlgorithm):
         results) or ``"printed"`` (``beta_J (kappa_J + 1) / (alpha_J kappa_J)`` as printed)
     :param init_std: standard deviation of the initial Gaussian (the paper: 1)
     :param ensemble_size: ``M``, parameter vectors averaged when acting (``u*``); 0: act with the mean parameters
+    :param reuse_iterations: ``L``: also weight the last ``L`` iterations' samples by importance sampling (paper
+        section V.A, ``docs/algorithm.md`` section 10); 0 (default): the paper's algorithm
     :param policy_kwargs: ``net_arch`` (default ``[40, 40]``) and ``activation_fn`` (default ``th.nn.Tanh``)
     :param stats_window_size: window of the episode statistics in the logs
     :param tensorboard_log: TensorBoard log folder
@@ -79,6 +81,7 @@ class VBPPE(ParameterExplorationAlgorithm):
         eq6_scale: Eq6Scale = "results",
         init_std: float = 1.0,
         ensemble_size: int = DEFAULT_ENSEMBLE_SIZE,
+        reuse_iterations: int = 0,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -100,6 +103,7 @@ class VBPPE(ParameterExplorationAlgorithm):
             alpha=alpha,
             init_std=init_std,
             ensemble_size=ensemble_size,
+            reuse_iterations=reuse_iterations,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,

@@ -1,0 +1,286 @@
+"""
+Sample efficiency on Pendulum-v1 (the paper's section V.A, measured): episodes per candidate ``K``, population ``J``
+and importance-sampled reuse of the last ``L`` iterations' samples.
+
+Every variant keeps the paper's other settings (MLP 3-40-40-1 tanh, KL bound 0.5, ESS bound ``J / 2``,
+``alpha = 1 - 1/D``, the reference prior; EPHE-RW with ``min_std=1e-3``) and trains for ``--budget`` env steps
+(default 2.7e7, the paper's 200 iterations of ``J = K = 26``). At the first iteration end after every
+``--eval-every`` env steps, and at the first after each budget of ``BUDGETS``, the ensemble policy ``u*``
+(``ensemble_size=32``, the paper's evaluation) is evaluated on ``EVAL_EPISODES`` fresh episodes with seeds disjoint
+from training. Reported per variant over seeds: env steps until ``u* >= -200`` and ``u* >= -170`` (first evaluation
+at or above), ``u*`` at the budgets, and how many seeds end above -400.
+
+Each (variant, seed) writes ``curves/<variant>_seed<s>.csv`` when it finishes; a rerun skips what exists, so an
+interrupted sweep resumes. Seeds run in parallel processes (one torch thread each).
+
+    pip install -e ".[benchmarks]"
+    python -m benchmarks.sample_efficiency --sweep k --workers 2       # K in {4, 8, 13, 26} x J in {26, 52}
+    python -m benchmarks.sample_efficiency --sweep reuse --workers 2   # L in {1, 2, 4} at --reuse-k / --reuse-j
+    python -m benchmarks.sample_efficiency --report-only               # table and figure from the curves there
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import multiprocessing
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results" / "sample_efficiency"
+EPISODE_STEPS = 200
+#: Episodes of each evaluation of u* (as in benchmarks/paper.py).
+EVAL_EPISODES = 100
+#: Evaluation seeds: fixed per (seed, evaluation), disjoint from the training seeds (0..9) and from benchmarks/paper.py's.
+EVAL_SEED_OFFSET = 2_000_000
+#: The budgets the issue asks about: the RL Zoo's ARS budget, 1e7, and the paper's 200 iterations of J = K = 26.
+BUDGETS = (2_000_000, 10_000_000, 27_040_000)
+#: The thresholds on u*.
+THRESHOLDS = (-200.0, -170.0)
+SEEDS = 10
+ALGOS: dict[str, tuple[str, dict[str, Any]]] = {"vbppe": ("VBPPE", {}), "ephe_rw": ("EPHERW", {"min_std": 1e-3})}
+COLUMNS = ["iteration", "timesteps", "u_star", "population_return", "entropy_per_param"]
+
+
+def variant_name(algo: str, population: int, episodes: int, reuse: int = 0) -> str:
+    return f"{algo}_J{population}_K{episodes}" + (f"_L{reuse}" if reuse else "")
+
+
+def parse_variant(name: str) -> tuple[str, int, int, int]:
+    """``(algo, J, K, L)`` of a variant name."""
+    parts = name.split("_")
+    reuse = int(parts.pop()[1:]) if parts[-1].startswith("L") else 0
+    episodes = int(parts.pop()[1:])
+    population = int(parts.pop()[1:])
+    return "_".join(parts), population, episodes, reuse
+
+
+def sweep_variants(sweep: str, reuse_j: int, reuse_k: int) -> list[str]:
+    if sweep == "k":
+        return [variant_name(a, j, k) for a in ALGOS for j in (26, 52) for k in (4, 8, 13, 26)]
+    return [variant_name(a, reuse_j, reuse_k, reuse) for a in ALGOS for reuse in (1, 2, 4)]
+
+
+def run_one(job: tuple[str, int, int, int, Path]) -> str:
+    """Train one seed of one variant and write its curve; returns a one-line summary."""
+    variant, seed, budget, eval_every, out = job
+    import torch as th
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from sb3_vbppe import EPHERW, VBPPE
+    from sb3_vbppe.envs import evaluate_pendulum, make_vec_pendulum
+
+    th.set_num_threads(1)
+    algo_key, population, episodes, reuse = parse_variant(variant)
+    algo_name, kwargs = ALGOS[algo_key]
+    algo = {"VBPPE": VBPPE, "EPHERW": EPHERW}[algo_name]
+    if reuse:
+        kwargs = dict(kwargs, reuse_iterations=reuse)
+    model = algo(
+        "MlpPolicy",
+        make_vec_pendulum(population * episodes, seed=seed),
+        population_size=population,
+        n_eval_episodes=episodes,
+        seed=seed,
+        **kwargs,
+    )
+    rows: list[dict[str, Any]] = []
+    marks = sorted({*range(eval_every, budget + 1, eval_every), *BUDGETS})
+    pending = [m for m in marks if m <= budget]
+
+    def record() -> None:
+        assert model._last_returns is not None
+        row: dict[str, Any] = dict(
+            iteration=model._n_updates,
+            timesteps=model.num_timesteps,
+            u_star="",
+            population_return=float(model._last_returns.mean()),
+            entropy_per_param=model.search_distribution.entropy_per_param(),
+        )
+        if pending and model.num_timesteps >= pending[0]:
+            while pending and model.num_timesteps >= pending[0]:
+                pending.pop(0)
+            eval_seed = EVAL_SEED_OFFSET + 10_000 * seed + len([r for r in rows if r["u_star"] != ""])
+            row["u_star"] = float(evaluate_pendulum(model, EVAL_EPISODES, eval_seed).mean())
+        rows.append(row)
+
+    class Recorder(BaseCallback):
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_start(self) -> None:
+            if model._n_updates > len(rows):
+                record()
+
+    start = time.time()
+    model.learn(budget, callback=Recorder(), log_interval=None)
+    record()
+    elapsed = time.time() - start
+    curves = out / "curves"
+    curves.mkdir(parents=True, exist_ok=True)
+    path = curves / f"{variant}_seed{seed}.csv"
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    tmp.replace(path)
+    with open(curves / "timing.csv", "a") as file:
+        file.write(f"{variant},{seed},{budget},{elapsed:.1f}\n")
+    final = [r["u_star"] for r in rows if r["u_star"] != ""][-1]
+    return f"{variant} seed {seed}: {elapsed:.0f} s, final u* {final:.1f}"
+
+
+def load_curves(out: Path) -> dict[str, list[dict[str, np.ndarray]]]:
+    curves: dict[str, list[dict[str, np.ndarray]]] = {}
+    for path in sorted((out / "curves").glob("*_seed*.csv")):
+        variant, seed = path.stem.rsplit("_seed", 1)
+        with open(path) as file:
+            rows = list(csv.DictReader(file))
+        data = {c: np.array([float(r[c]) if r[c] != "" else np.nan for r in rows]) for c in COLUMNS}
+        curves.setdefault(variant, []).append(data | {"seed": np.array([int(seed)])})
+    return curves
+
+
+def evaluations(d: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The (timesteps, u*) pairs of a run's evaluations."""
+    mask = ~np.isnan(d["u_star"])
+    return d["timesteps"][mask], d["u_star"][mask]
+
+
+def steps_to(d: dict[str, np.ndarray], threshold: float) -> float:
+    steps, values = evaluations(d)
+    hit = np.flatnonzero(values >= threshold)
+    return float(steps[hit[0]]) if hit.size else np.inf
+
+
+def value_at(d: dict[str, np.ndarray], budget: int) -> float:
+    """u* at the first evaluation at or after ``budget`` steps (NaN if the run is shorter)."""
+    steps, values = evaluations(d)
+    after = np.flatnonzero(steps >= budget)
+    return float(values[after[0]]) if after.size else np.nan
+
+
+def _median_iqr(values: list[float], scale: float = 1.0, fmt: str = "{:.2f}", none: str = "-") -> str:
+    finite = np.array([v for v in values if np.isfinite(v)])
+    if finite.size == 0:
+        return none
+    q1, q2, q3 = np.percentile(np.array(values) / scale, [25, 50, 75])
+
+    def show(x: float) -> str:
+        return fmt.format(x) if np.isfinite(x) else "never"
+
+    return f"{show(q2)} [{show(q1)}, {show(q3)}]"
+
+
+def report(out: Path) -> str:
+    curves = load_curves(out)
+    lines = [
+        "| variant | seeds | steps to u* >= -200 (1e6) | reached | steps to u* >= -170 (1e6) | reached | "
+        + " | ".join(f"u* at {b / 1e6:g}e6" for b in BUDGETS)
+        + " | final u* < -400 |",
+        "|---|---:|---:|---:|---:|---:|" + "---:|" * len(BUDGETS) + "---:|",
+    ]
+    for variant in sorted(curves, key=lambda v: (parse_variant(v)[0], parse_variant(v)[1:])):
+        runs = curves[variant]
+        cells = [variant, str(len(runs))]
+        for threshold in THRESHOLDS:
+            steps = [steps_to(d, threshold) for d in runs]
+            cells += [_median_iqr(steps, 1e6, none="never"), f"{sum(np.isfinite(steps))}/{len(runs)}"]
+        for budget in BUDGETS:
+            cells.append(_median_iqr([value_at(d, budget) for d in runs], fmt="{:.0f}"))
+        finals = [evaluations(d)[1][-1] for d in runs]
+        cells.append(f"{sum(f < -400 for f in finals)}/{len(runs)}")
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("Medians over seeds with the interquartile range in brackets; 'never' where a quartile did not reach it.")
+    figure(curves, out)
+    return "\n".join(lines)
+
+
+def figure(curves: dict[str, list[dict[str, np.ndarray]]], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups: dict[tuple[str, int, int], list[str]] = {}
+    for variant in curves:
+        algo, population, episodes, reuse = parse_variant(variant)
+        key = (algo, population, 0 if not reuse else episodes)
+        groups.setdefault(key, []).append(variant)
+    keys = sorted(groups)
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.6 * len(keys), 3.8), sharey=True, squeeze=False)
+    grid = np.geomspace(1e5, max(BUDGETS), 120)
+    for ax, key in zip(axes[0], keys, strict=True):
+        for variant in sorted(groups[key], key=lambda v: parse_variant(v)[2:]):
+            runs = curves[variant]
+            curves_on_grid = []
+            for d in runs:
+                steps, values = evaluations(d)
+                curves_on_grid.append(np.interp(grid, steps, values, left=np.nan, right=np.nan))
+            stacked = np.array(curves_on_grid)
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # grid points before a run's first evaluation
+                q1, q2, q3 = np.nanpercentile(stacked, [25, 50, 75], axis=0)
+            _, _, episodes, reuse = parse_variant(variant)
+            label = f"L={reuse}" if reuse else f"K={episodes}"
+            (line,) = ax.plot(grid, q2, label=label, lw=1.2)
+            ax.fill_between(grid, q1, q3, color=line.get_color(), alpha=0.2)
+        algo, population, reuse_k = key
+        title = f"{algo}, J={population}" + (f", K={reuse_k}, reuse" if reuse_k else "")
+        ax.set_title(title)
+        ax.set_xscale("log")
+        ax.set_xlabel("env steps")
+        ax.set_ylim(-1500, -100)
+        for threshold in THRESHOLDS:
+            ax.axhline(threshold, color="grey", lw=0.6, ls="--")
+        ax.axvline(2e6, color="grey", lw=0.6, ls=":")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right", fontsize=8)
+    axes[0][0].set_ylabel("u* (100 episodes), median and IQR over seeds")
+    fig.tight_layout()
+    fig.savefig(out / "curves.png", dpi=100)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sweep", choices=["k", "reuse"], default="k")
+    parser.add_argument("--variants", nargs="*", default=None, help="explicit variant names, e.g. vbppe_J26_K8_L2")
+    parser.add_argument("--reuse-j", type=int, default=26)
+    parser.add_argument("--reuse-k", type=int, default=8)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--budget", type=int, default=max(BUDGETS))
+    parser.add_argument("--eval-every", type=int, default=200_000)
+    parser.add_argument("--seeds", type=int, default=SEEDS)
+    parser.add_argument("--output", type=Path, default=RESULTS)
+    parser.add_argument("--report-only", action="store_true")
+    args = parser.parse_args()
+    out = args.output
+    out.mkdir(parents=True, exist_ok=True)
+    if not args.report_only:
+        variants = args.variants or sweep_variants(args.sweep, args.reuse_j, args.reuse_k)
+        jobs = [
+            (variant, seed, args.budget, args.eval_every, out)
+            for seed in range(args.seeds)
+            for variant in variants
+            if not (out / "curves" / f"{variant}_seed{seed}.csv").exists()
+        ]
+        print(f"{len(jobs)} runs to do with {args.workers} workers", flush=True)
+        start = time.time()
+        with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
+            for summary in pool.imap_unordered(run_one, jobs):
+                print(f"done: {summary}  [{time.time() - start:.0f} s]", flush=True)
+        print(f"all runs finished in {time.time() - start:.0f} s wall-clock", flush=True)
+    text = report(out)
+    (out / "table.md").write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

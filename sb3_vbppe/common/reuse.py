@@ -1,0 +1,130 @@
+"""
+Importance-sampled reuse of the last ``L`` iterations' samples (paper section V.A; ``docs/algorithm.md`` section 10).
+
+Each iteration's candidates ``theta_j``, their reward estimates ``(r_j, v_j)`` (eqs. 7, 8: a candidate's mean return
+does not depend on the iteration it was drawn in) and ``log q_j(theta_j)`` under the distribution ``q_j`` they were
+drawn from are kept for ``L`` iterations. The next iterations weight them together with their own candidates, with
+the paper's ``H^(theta) = H(theta) + log p(theta) - log q(theta)``, i.e. an importance log-ratio
+``rho_j = log p(theta_j) - log q_j(theta_j)`` under the *current* distribution ``p``. Two guards against degenerate
+importance weights, both standard:
+
+* samples whose ratio ``p / q`` has fallen below :data:`MIN_RATIO` are dropped (the current distribution has left
+  them; they would only carry rounding noise);
+* ratios above ``sqrt(N)`` times their mean are truncated to it (truncated importance sampling, Ionides 2008,
+  J. Comput. Graph. Stat. 17(2)), so no single old sample can take over the weights; the ESS bound then still
+  counts effective samples of the truncated weights.
+
+The buffer is an ``nn.Module`` whose state lives in buffers, so it is saved, loaded and rolled back with the model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch as th
+from torch import nn
+
+from sb3_vbppe.common.distributions import SearchDistribution
+
+#: Reused samples with ``p(theta) / q(theta)`` below this are dropped.
+MIN_RATIO = 1e-3
+
+
+@dataclass(frozen=True)
+class PooledSamples:
+    """The samples an update weights: this iteration's candidates first, then the reused ones (newest first)."""
+
+    #: parameter vectors ``(N, D)`` (float64)
+    theta: np.ndarray
+    #: ``log p(theta)`` under the current distribution, ``(N,)``
+    log_prob: np.ndarray
+    #: posterior mean returns ``(N,)``
+    r_tilde: np.ndarray
+    #: posterior variances of the mean returns ``(N,)``
+    v_tilde: np.ndarray
+    #: importance log-ratios ``log p - log q`` (truncated), ``(N,)``; 0 for the current candidates
+    log_ratio: np.ndarray
+    #: how many of the ``N`` are reused
+    n_reused: int
+
+
+def truncate_log_ratios(log_ratio: np.ndarray) -> np.ndarray:
+    """Cap the ratios ``exp(rho)`` at ``sqrt(N)`` times their mean (Ionides 2008), in log space."""
+    n = log_ratio.shape[0]
+    peak = float(log_ratio.max())
+    log_mean = peak + math.log(float(np.mean(np.exp(log_ratio - peak))))
+    return np.minimum(log_ratio, log_mean + 0.5 * math.log(n))
+
+
+class ReuseBuffer(nn.Module):
+    """
+    A ring of the last ``n_iterations`` iterations' samples.
+
+    :param n_iterations: ``L`` >= 1
+    :param population_size: ``J``
+    :param n_params: ``D``
+    """
+
+    theta: th.Tensor
+    log_q: th.Tensor
+    r_tilde: th.Tensor
+    v_tilde: th.Tensor
+    filled: th.Tensor
+    head: th.Tensor
+
+    def __init__(self, n_iterations: int, population_size: int, n_params: int) -> None:
+        super().__init__()
+        self.n_iterations = n_iterations
+        self.register_buffer("theta", th.zeros(n_iterations, population_size, n_params, dtype=th.float64))
+        self.register_buffer("log_q", th.zeros(n_iterations, population_size, dtype=th.float64))
+        self.register_buffer("r_tilde", th.zeros(n_iterations, population_size, dtype=th.float64))
+        self.register_buffer("v_tilde", th.zeros(n_iterations, population_size, dtype=th.float64))
+        #: how many iterations the ring holds, and the slot the next one goes to
+        self.register_buffer("filled", th.zeros((), dtype=th.int64))
+        self.register_buffer("head", th.zeros((), dtype=th.int64))
+
+    def add(self, theta: np.ndarray, log_q: np.ndarray, r_tilde: np.ndarray, v_tilde: np.ndarray) -> None:
+        """Keep one iteration's candidates, their ``log q`` and reward estimates (the oldest iteration drops out)."""
+        slot = int(self.head)
+        self.theta[slot] = th.as_tensor(theta, dtype=th.float64)
+        self.log_q[slot] = th.as_tensor(log_q, dtype=th.float64)
+        self.r_tilde[slot] = th.as_tensor(r_tilde, dtype=th.float64)
+        self.v_tilde[slot] = th.as_tensor(v_tilde, dtype=th.float64)
+        self.head.fill_((slot + 1) % self.n_iterations)
+        self.filled.fill_(min(int(self.filled) + 1, self.n_iterations))
+
+    def slots_newest_first(self) -> list[int]:
+        head, filled = int(self.head), int(self.filled)
+        return [(head - 1 - age) % self.n_iterations for age in range(filled)]
+
+    def pool(
+        self,
+        distribution: SearchDistribution,
+        theta: np.ndarray,
+        log_prob: np.ndarray,
+        r_tilde: np.ndarray,
+        v_tilde: np.ndarray,
+    ) -> PooledSamples:
+        """
+        This iteration's candidates (drawn from ``distribution``, with ``log_prob`` under it) and the kept ones that
+        are not dropped, with their importance log-ratios under ``distribution``.
+        """
+        slots = self.slots_newest_first()
+        if not slots:
+            zeros = np.zeros(theta.shape[0])
+            return PooledSamples(theta, log_prob, r_tilde, v_tilde, zeros, 0)
+        old_theta = self.theta[slots].reshape(-1, self.theta.shape[-1])
+        old_log_p = distribution.log_prob(old_theta).numpy()
+        old_rho = old_log_p - self.log_q[slots].reshape(-1).numpy()
+        keep = old_rho >= math.log(MIN_RATIO)
+        rho = truncate_log_ratios(np.concatenate([np.zeros(theta.shape[0]), old_rho[keep]]))
+        return PooledSamples(
+            theta=np.concatenate([theta, old_theta.numpy()[keep]]),
+            log_prob=np.concatenate([log_prob, old_log_p[keep]]),
+            r_tilde=np.concatenate([r_tilde, self.r_tilde[slots].reshape(-1).numpy()[keep]]),
+            v_tilde=np.concatenate([v_tilde, self.v_tilde[slots].reshape(-1).numpy()[keep]]),
+            log_ratio=rho,
+            n_reused=int(keep.sum()),
+        )
