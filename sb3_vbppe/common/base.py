@@ -427,7 +427,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             path.seek(0)
         ensemble_size = kwargs.pop("ensemble_size", None)
         evaluator = kwargs.pop("evaluator", None)
-        saved_reuse = data.get("reuse_iterations", 0)
+        saved_reuse = data.get("reuse_iterations", 0) if data else 0
         if "reuse_iterations" in kwargs and kwargs["reuse_iterations"] != saved_reuse:
             raise ValueError(
                 f"reuse_iterations cannot change at load time (saved: {saved_reuse}, asked: {kwargs['reuse_iterations']}): "
