@@ -36,3 +36,29 @@ def test_paper_experiment_smoke(tmp_path):
     assert (tmp_path / "fig1_reward.png").exists() and (tmp_path / "fig2_entropy.png").exists()
     # A rerun skips what finished and only rebuilds the report.
     assert "0 runs to do" in run(*args, "--output", str(tmp_path))
+
+
+def test_mujoco_benchmark_smoke(tmp_path):
+    """Every algorithm on every task for a few thousand steps, the rliable report and its figures."""
+    pytest.importorskip("mujoco")
+    pytest.importorskip("rliable")
+    pytest.importorskip("sb3_contrib")
+    pytest.importorskip("rl_zoo3")
+    out = run(
+        "benchmarks.mujoco", "--smoke", "--workers", "1", "--tasks", "Swimmer-v5", "Hopper-v5", "--output", str(tmp_path)
+    )
+    assert "Aggregate over Swimmer-v5, Hopper-v5" in out
+    for algo in ("vbppe", "ephe_rw", "ars"):
+        assert (tmp_path / "runs" / f"{algo}_Hopper-v5_seed0.csv").exists()
+    assert (tmp_path / "performance_profile.png").exists() and (tmp_path / "sample_efficiency.png").exists()
+    assert "0 runs to do" in run(
+        "benchmarks.mujoco", "--smoke", "--workers", "1", "--tasks", "Swimmer-v5", "Hopper-v5", "--output", str(tmp_path)
+    )
+
+
+def test_sample_efficiency_smoke(tmp_path):
+    pytest.importorskip("matplotlib")
+    args = ["benchmarks.sample_efficiency", "--variants", "vbppe_J4_K4", "ephe_rw_J4_K4_L2", "--seeds", "1"]
+    out = run(*args, "--budget", "32000", "--eval-every", "16000", "--workers", "1", "--output", str(tmp_path))
+    assert "vbppe_J4_K4" in out and "ephe_rw_J4_K4_L2" in out
+    assert (tmp_path / "curves.png").exists() and (tmp_path / "table.md").exists()

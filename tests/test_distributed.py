@@ -163,6 +163,22 @@ def test_same_run_for_any_layout(algo, two_workers):
     np.testing.assert_allclose(model._last_returns, reference._last_returns, rtol=1e-9)
 
 
+def test_observation_normalisation_same_for_any_layout():
+    """Workers return per-job observation sums: the normaliser, hence the run, is the same for any layout."""
+    models = []
+    for layout in [dict(num_workers=1), dict(num_workers=3, envs_per_worker=2, chunks_per_worker=2)]:
+        with RayEvaluator("CartPole-v1", **layout) as evaluator:
+            model = VBPPE("MlpPolicy", "CartPole-v1", evaluator=evaluator, normalize_observations=True, **SMALL)
+            model.learn(1000, log_interval=None)
+        models.append(model)
+    assert_same(*models)
+    a, b = models[0].policy.obs_normalizer, models[1].policy.obs_normalizer
+    assert float(a.count) == models[0].num_timesteps  # every observation the network saw, once
+    for key, value in a.state_dict().items():
+        assert th.equal(value, b.state_dict()[key]), key
+    assert not th.equal(a.mean, th.zeros_like(a.mean))
+
+
 def test_variable_length_episodes_any_layout():
     models = []
     for layout in [dict(num_workers=1, envs_per_worker=1), dict(num_workers=2, envs_per_worker=3, chunks_per_worker=3)]:

@@ -35,7 +35,14 @@ from sb3_vbppe.zoo.samplers import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-MUJOCO_ENTRIES = {"InvertedPendulum-v5", "Swimmer-v5"}
+MUJOCO_ENTRIES = {
+    "InvertedPendulum-v5",
+    "InvertedDoublePendulum-v5",
+    "Swimmer-v5",
+    "Hopper-v5",
+    "HalfCheetah-v5",
+    "Walker2d-v5",
+}
 ALGOS = ["vbppe", "ephe_rw"]
 TINY = {
     "Pendulum-v1": {
@@ -150,6 +157,18 @@ def test_train_reads_packaged_hyperparameters(tmp_path):
     assert config["population_size"] == 4 and config["n_envs"] == 4
 
 
+@pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason="needs the `mujoco` extra")
+@pytest.mark.parametrize("algo", ALGOS)
+def test_mujoco_entry_trains_through_the_zoo(algo, tmp_path):
+    """The benchmark's entries (LinearPolicy, observation normalisation) run through ``python -m sb3_vbppe.zoo``."""
+    args = ["--algo", algo, "--env", "Hopper-v5", "-n", "2000", "--seed", "0", "--eval-freq", "-1", "-f", str(tmp_path)]
+    zoo(*args, "-params", "n_envs:4", cwd=tmp_path)
+    config = load_config(tmp_path / algo / "Hopper-v5_1" / "Hopper-v5" / "config.yml")
+    assert config["policy"] == "LinearPolicy" and config["normalize_observations"] is True
+    model = ZOO_ALGOS[algo].load(tmp_path / algo / "Hopper-v5_1" / "Hopper-v5.zip")
+    assert float(model.policy.obs_normalizer.count) > 0
+
+
 @pytest.mark.parametrize("algo", ALGOS)
 def test_zoo_optimize(algo, tmp_path):
     """Two trials of the search run to the end (each trial is one whole iteration here) and are reported."""
@@ -183,6 +202,7 @@ def test_samplers_give_valid_constructor_kwargs(algo, n_envs):
         "ess_fraction",
         "init_std",
         "net_arch",
+        "normalize_observations",
         *(["min_std"] if algo == "ephe_rw" else []),
     }
 
@@ -199,7 +219,9 @@ def test_samplers_corners_construct(algo):
         (POPULATION_SIZE_RANGE[0], min_episodes, 0, "small"),
         (POPULATION_SIZE_RANGE[1], MAX_EVAL_EPISODES, 1, "paper"),
         (POPULATION_SIZE_RANGE[0], MAX_EVAL_EPISODES, 0, "medium"),
+        (POPULATION_SIZE_RANGE[1], min_episodes, 1, "linear"),
     ]
+    assert set(NET_ARCHS) == {net_arch for *_, net_arch in corners}
     for population_size, n_eval_episodes, end, net_arch in corners:
         params = {
             "population_size": population_size,
@@ -208,12 +230,14 @@ def test_samplers_corners_construct(algo):
             "ess_fraction": samplers.ESS_FRACTION_RANGE[end],
             "init_std": samplers.INIT_STD_RANGE[end],
             "net_arch": net_arch,
+            "normalize_observations": bool(end),
         }
         if algo == "ephe_rw":
             params["min_std"] = samplers.MIN_STD_RANGE[end]
         kwargs = SAMPLERS[algo](optuna.trial.FixedTrial(params), 1, 16, {})
         assert kwargs["policy_kwargs"]["net_arch"] == NET_ARCHS[net_arch]
-        ZOO_ALGOS[algo]("MlpPolicy", env, **kwargs)
+        model = ZOO_ALGOS[algo]("MlpPolicy", env, **kwargs)
+        assert (model.policy.obs_normalizer is not None) == bool(end)
 
 
 class AlwaysPrune(optuna.pruners.BasePruner):
@@ -291,6 +315,7 @@ def test_shipped_hyperparameters_construct():
             params = dict(params)
             n_envs = params.pop("n_envs")
             params.pop("n_timesteps")
-            params["policy_kwargs"] = eval(params["policy_kwargs"], {"nn": nn})
+            if "policy_kwargs" in params:
+                params["policy_kwargs"] = eval(params["policy_kwargs"], {"nn": nn})
             model = ZOO_ALGOS[algo](params.pop("policy"), make_vec_env(env_id, n_envs=min(n_envs, 2)), **params)
             assert model.population_size * model.n_eval_episodes >= n_envs

@@ -41,7 +41,7 @@ from torch import nn
 
 from sb3_vbppe.common.distributions import SearchDistribution
 from sb3_vbppe.common.evaluation import Evaluator, InProcessEvaluator
-from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, MlpPolicy, ParameterPolicy, check_spaces
+from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy, check_spaces
 from sb3_vbppe.common.reuse import ReuseBuffer
 from sb3_vbppe.common.temperature import TemperatureSolution, solve_temperature
 from sb3_vbppe.common.validation import check_int, check_real
@@ -103,6 +103,9 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     :param ensemble_size: ``M``, parameter vectors averaged when acting, >= 0; 0 acts with the mean parameters
     :param reuse_iterations: ``L`` >= 0: also weight the samples of the last ``L`` iterations, importance-weighted
         (paper section V.A, :mod:`sb3_vbppe.common.reuse`); 0 (default) is the paper's Algorithm 1
+    :param normalize_observations: normalise observations with running statistics that are part of the policy,
+        frozen during an iteration and updated after it from all its observations (ARS "V2",
+        :mod:`sb3_vbppe.common.obs_norm`); off by default (the paper has none)
     :param policy_kwargs: passed to the policy (``net_arch``, ``activation_fn``)
     :param stats_window_size: episodes averaged for ``rollout/ep_rew_mean`` and ``rollout/ep_len_mean``
     :param tensorboard_log: TensorBoard log folder (``None``: no TensorBoard)
@@ -115,7 +118,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     :param _init_setup_model: whether to build the model at construction (SB3 convention)
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy, "LinearPolicy": LinearPolicy}
     policy: ParameterPolicy
     search_distribution: SearchDistribution
     rng: GeneratorState
@@ -132,6 +135,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         init_std: float = 1.0,
         ensemble_size: int = DEFAULT_ENSEMBLE_SIZE,
         reuse_iterations: int = 0,
+        normalize_observations: bool = False,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -149,6 +153,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.init_std = init_std
         self.ensemble_size = ensemble_size
         self.reuse_iterations = reuse_iterations
+        self.normalize_observations = normalize_observations
         self._validate_hyperparameters()
         if seed is not None:
             check_int("seed", seed, low=0)
@@ -195,6 +200,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         check_real("init_std", self.init_std, low=0.0, low_inclusive=False)
         check_int("ensemble_size", self.ensemble_size, low=0)
         check_int("reuse_iterations", self.reuse_iterations, low=0)
+        if not isinstance(self.normalize_observations, bool):
+            raise TypeError(f"normalize_observations must be a bool, got {self.normalize_observations!r}")
 
     def _check_n_envs(self, env: VecEnv) -> None:
         n_jobs = int(self.population_size) * int(self.n_eval_episodes)
@@ -209,8 +216,9 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.set_random_seed(self.seed)
         if self.env is not None:
             self._check_n_envs(self.env)
-        if self.policy_kwargs.get("ensemble_size", self.ensemble_size) != self.ensemble_size:
-            raise ValueError("set ensemble_size on the algorithm, not in policy_kwargs")
+        for name in ("ensemble_size", "normalize_observations"):
+            if name in self.policy_kwargs and self.policy_kwargs[name] != getattr(self, name):
+                raise ValueError(f"set {name} on the algorithm, not in policy_kwargs")
         self._make_policy()
         n_params = self.policy.n_params
         #: the entropy coefficient actually used
@@ -228,7 +236,9 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
 
     def _make_policy(self) -> None:
         """Build the policy (``policy_kwargs`` plus this algorithm's ``ensemble_size``) on ``self.device``."""
-        policy_kwargs = dict(self.policy_kwargs, ensemble_size=self.ensemble_size)
+        policy_kwargs = dict(
+            self.policy_kwargs, ensemble_size=self.ensemble_size, normalize_observations=self.normalize_observations
+        )
         self.policy = self.policy_class(self.observation_space, self.action_space, **policy_kwargs).to(self.device)  # type: ignore[assignment]
 
     @abstractmethod
@@ -363,6 +373,9 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         # Line 13: update p(theta) with w = J * w_tilde (eq. 6), then draw the acting ensemble.
         self.search_distribution.update(samples, self.population_size * solution.weights)
         self._draw_acting_ensemble(generator)
+        # After the iteration, not during it: all its candidates saw the same normalisation.
+        if self.policy.obs_normalizer is not None and result.obs_moments is not None:
+            self.policy.obs_normalizer.update(result.obs_moments)
 
         self._n_updates += 1
         self._last_solution = solution

@@ -25,6 +25,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_vbppe.common.obs_norm import ObservationMoments, RolloutInputs
 from sb3_vbppe.common.rollout import evaluate_population
 
 if TYPE_CHECKING:
@@ -42,6 +43,8 @@ class PopulationResult:
     returns: np.ndarray
     #: episode lengths ``(J, K)``
     lengths: np.ndarray
+    #: moments of all observations the network saw (with ``normalize_observations``; else ``None``)
+    obs_moments: ObservationMoments | None = None
 
 
 def job_seeds(env_seed: int, n_jobs: int) -> np.ndarray:
@@ -123,7 +126,9 @@ class InProcessEvaluator(Evaluator):
         env_seed: int,
     ) -> PopulationResult | None:
         assert algo.env is not None
-        scheduler = evaluate_population(algo, algo.env, candidates, n_episodes, callback, env_seed)
+        inputs = RolloutInputs(algo.policy, candidates.shape[0] * n_episodes)
+        scheduler = evaluate_population(algo, algo.env, candidates, n_episodes, callback, env_seed, inputs)
         if scheduler is None:
             return None
-        return PopulationResult(returns=scheduler.returns, lengths=scheduler.lengths)
+        moments = None if inputs.moments is None else inputs.moments.moments()
+        return PopulationResult(returns=scheduler.returns, lengths=scheduler.lengths, obs_moments=moments)

@@ -29,6 +29,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
 from sb3_vbppe.common.batched import BatchedNetwork
+from sb3_vbppe.common.obs_norm import ObservationNormalizer
 from sb3_vbppe.common.validation import check_int
 
 #: The paper's network (section IV): two hidden layers of 40 units with tanh.
@@ -72,6 +73,8 @@ class ParameterPolicy(BasePolicy):
     :param net_arch: hidden layer sizes (default: the paper's ``[40, 40]``)
     :param activation_fn: activation between layers (default: the paper's ``nn.Tanh``)
     :param ensemble_size: number ``M`` of parameter vectors averaged by :meth:`predict`; 0 acts with the mean parameters
+    :param normalize_observations: normalise the network's inputs with running statistics, ARS-style
+        (:mod:`sb3_vbppe.common.obs_norm`); the algorithm updates them after each iteration
     :param normalize_images: passed to SB3's preprocessing (images are rejected anyway)
     """
 
@@ -84,6 +87,7 @@ class ParameterPolicy(BasePolicy):
         net_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.Tanh,
         ensemble_size: int = DEFAULT_ENSEMBLE_SIZE,
+        normalize_observations: bool = False,
         normalize_images: bool = True,
     ) -> None:
         check_spaces(observation_space, action_space)
@@ -102,6 +106,9 @@ class ParameterPolicy(BasePolicy):
         self.net_arch = net_arch
         self.activation_fn = activation_fn
         self.ensemble_size = check_int("ensemble_size", ensemble_size, low=0)
+        if not isinstance(normalize_observations, bool):
+            raise TypeError(f"normalize_observations must be a bool, got {normalize_observations!r}")
+        self.normalize_observations = normalize_observations
         self.features_extractor = FlattenExtractor(observation_space)
         self.obs_dim = get_flattened_obs_dim(observation_space)
         if isinstance(action_space, spaces.Box):
@@ -123,10 +130,17 @@ class ParameterPolicy(BasePolicy):
         self.mean_params: th.Tensor
         self.register_buffer("ensemble", th.zeros(self.ensemble_size, self.n_params))
         self.register_buffer("mean_params", th.zeros(self.n_params))
+        #: the running observation statistics (``None`` without ``normalize_observations``)
+        self.obs_normalizer = ObservationNormalizer(self.obs_dim) if normalize_observations else None
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(net_arch=self.net_arch, activation_fn=self.activation_fn, ensemble_size=self.ensemble_size)
+        data.update(
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            ensemble_size=self.ensemble_size,
+            normalize_observations=self.normalize_observations,
+        )
         return data
 
     @property
@@ -195,6 +209,9 @@ class ParameterPolicy(BasePolicy):
                 layers.append(self.activation_fn())
         if self.squash_output:
             layers.append(nn.Tanh())
+        if self.obs_normalizer is not None:
+            shift, scale = self.obs_normalizer.shift_and_scale()
+            layers.insert(0, _Standardize(th.as_tensor(shift), th.as_tensor(scale)))
         network = nn.Sequential(*layers)
         vector = self.mean_params if theta is None else th.as_tensor(theta, dtype=th.float32)
         nn.utils.vector_to_parameters(vector.detach().cpu().float(), network.parameters())
@@ -271,6 +288,8 @@ class ParameterPolicy(BasePolicy):
         """
         del deterministic
         features = self.extract_features(observation, self.features_extractor).float()
+        if self.obs_normalizer is not None:
+            features = self.obs_normalizer.normalize_tensor(features)
         params = self._acting_params()
         outputs = self.forward_batched(params, features.unsqueeze(0).expand(params.shape[0], -1, -1))
         if self.squash_output:
@@ -282,5 +301,34 @@ class ParameterPolicy(BasePolicy):
         return self._predict(obs, deterministic)
 
 
-#: SB3's name for the only policy these algorithms use.
+class _Standardize(nn.Module):
+    """``(x - shift) / scale``, the observation normalisation in an exported network."""
+
+    shift: th.Tensor
+    scale: th.Tensor
+
+    def __init__(self, shift: th.Tensor, scale: th.Tensor) -> None:
+        super().__init__()
+        self.register_buffer("shift", shift)
+        self.register_buffer("scale", scale)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return (x - self.shift) / self.scale
+
+
+class LinearPolicy(ParameterPolicy):
+    """
+    The policy without hidden layers, ``u = tanh(W x + b)`` scaled to the action bounds (ARS's linear policy has the
+    same parameters, but clips ``W x + b`` to the bounds instead of squashing it). Any ``net_arch`` other than ``[]``
+    is rejected: use ``MlpPolicy`` for hidden layers.
+    """
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, **kwargs: Any) -> None:
+        net_arch = kwargs.pop("net_arch", None)
+        if net_arch:
+            raise ValueError(f"LinearPolicy has no hidden layers; got net_arch={net_arch!r} (use MlpPolicy)")
+        super().__init__(observation_space, action_space, net_arch=[], **kwargs)
+
+
+#: SB3's name for the MLP policy of these algorithms.
 MlpPolicy = ParameterPolicy

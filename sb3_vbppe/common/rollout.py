@@ -20,6 +20,8 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_vbppe.common.obs_norm import RolloutInputs
+
 if TYPE_CHECKING:
     from sb3_vbppe.common.base import ParameterExplorationAlgorithm
     from sb3_vbppe.common.policies import ParameterPolicy
@@ -162,6 +164,7 @@ def evaluate_population(
     n_episodes: int,
     callback: BaseCallback,
     env_seed: int,
+    inputs: RolloutInputs | None = None,
 ) -> EpisodeScheduler | None:
     """
     Run ``K = n_episodes`` complete episodes, each from a reset, with each of the ``J`` candidates.
@@ -175,18 +178,22 @@ def evaluate_population(
     :param n_episodes: ``K``
     :param callback: the training callback
     :param env_seed: seed for the VecEnv's next reset
+    :param inputs: observations to network inputs (:class:`~sb3_vbppe.common.obs_norm.RolloutInputs`; default: the
+        policy's, a fresh one)
     :return: the finished scheduler (``returns``, ``lengths``), or ``None`` if a callback stopped training
     """
     policy = algo.policy
     n_envs = env.num_envs
     scheduler = EpisodeScheduler(candidates.shape[0], n_episodes, n_envs)
     layout = _ParameterLayout(policy, candidates, n_episodes, scheduler.slot_candidates())
+    if inputs is None:
+        inputs = RolloutInputs(policy, scheduler.n_jobs)
     vec_normalize = algo.get_vec_normalize_env()
 
     env.seed(env_seed)
     obs = env.reset()
     while not scheduler.finished:
-        actions = policy.to_env_actions(layout.forward(policy.obs_to_array(obs)))  # type: ignore[arg-type]
+        actions = policy.to_env_actions(layout.forward(inputs(obs, scheduler.slot_job)))  # type: ignore[arg-type]
 
         new_obs, rewards, dones, infos = env.step(actions)
         algo.num_timesteps += n_envs

@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sb3_vbppe.common.obs_norm import RolloutInputs
 from sb3_vbppe.common.policies import ParameterPolicy
 from sb3_vbppe.envs import pendulum
 
@@ -44,6 +45,9 @@ class ChunkResult:
     infos: list[dict[str, Any]] = field(default_factory=list)
     #: wall-clock seconds the worker spent on the chunk (for the scaling benchmark)
     seconds: float = 0.0
+    #: with observation normalisation: per job, the count, sum and sum of squares of its observations around the
+    #: frozen mean (``(n,)``, ``(n, d)``, ``(n, d)``), in the order of ``jobs``
+    obs_sums: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def n_steps(self) -> int:
@@ -215,8 +219,9 @@ def run_jobs(
     job_candidate, job_episode = np.divmod(np.asarray(jobs), n_episodes)
     obs = slots.reset_slots(busy, seeds[slot_task])
     layout = _GroupLayout(policy, table, n_episodes, job_candidate[slot_task], job_episode[slot_task])
+    inputs = RolloutInputs(policy, n_jobs)
     while busy.size:
-        actions = policy.to_env_actions(layout.forward(policy.obs_to_array(obs)))
+        actions = policy.to_env_actions(layout.forward(inputs(obs, slot_task)))
         obs, rewards, dones, step_infos = slots.step_slots(busy, actions)
         returns[slot_task] += rewards
         lengths[slot_task] += 1
@@ -242,6 +247,12 @@ def run_jobs(
         busy, slot_task, obs = busy[keep], slot_task[keep], obs[keep]
         if busy.size:
             layout = _GroupLayout(policy, table, n_episodes, job_candidate[slot_task], job_episode[slot_task])
+    moments = inputs.moments
     return ChunkResult(
-        jobs=np.asarray(jobs), returns=returns, lengths=lengths, infos=infos, seconds=time.perf_counter() - start
+        jobs=np.asarray(jobs),
+        returns=returns,
+        lengths=lengths,
+        infos=infos,
+        seconds=time.perf_counter() - start,
+        obs_sums=None if moments is None else (moments.counts, moments.sums, moments.squares),
     )

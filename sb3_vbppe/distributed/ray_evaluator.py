@@ -30,6 +30,7 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_vbppe.common.evaluation import Evaluator, PopulationResult, job_seeds, report_finished_episodes
+from sb3_vbppe.common.obs_norm import moments_from_sums
 from sb3_vbppe.common.validation import check_int, check_real
 from sb3_vbppe.distributed.jobs import ChunkResult, check_vectorized, make_slots, run_jobs
 
@@ -83,12 +84,18 @@ class RolloutWorker:
         jobs: np.ndarray,
         n_episodes: int,
         seeds: np.ndarray,
+        normalizer_state: dict[str, Any] | None = None,
     ) -> ChunkResult:
-        """Run one chunk of jobs; the network is rebuilt only when its architecture changes."""
+        """
+        Run one chunk of jobs; the network is rebuilt only when its architecture changes, and its observation
+        normaliser (if any) is set to the learner's frozen state of this iteration.
+        """
         key = (policy_class, repr(sorted(policy_kwargs.items(), key=lambda item: item[0])))
         if key != self._policy_key:
             self._policy = policy_class(**dict(policy_kwargs, ensemble_size=0))
             self._policy_key = key
+        if normalizer_state is not None:
+            self._policy.obs_normalizer.load_state_dict(normalizer_state)
         return run_jobs(self._policy, self.slots, candidates, jobs, n_episodes, seeds)
 
 
@@ -220,11 +227,16 @@ class RayEvaluator(Evaluator):
         returns = np.zeros((n_candidates, n_episodes))
         lengths = np.zeros((n_candidates, n_episodes), dtype=np.int64)
         pending: dict[Any, tuple[np.ndarray, int]] = {}
+        normalizer = policy.obs_normalizer
+        normalizer_state = None if normalizer is None else {k: v.clone() for k, v in normalizer.state_dict().items()}
+        job_counts, job_sums, job_squares = self._moment_arrays(n_jobs, policy.obs_dim)
 
         def submit(worker: int) -> None:
             if chunks:
                 jobs = chunks.popleft()
-                ref = self.workers[worker].run.remote(type(policy), policy_kwargs, table, jobs, n_episodes, seeds[jobs])
+                ref = self.workers[worker].run.remote(
+                    type(policy), policy_kwargs, table, jobs, n_episodes, seeds[jobs], normalizer_state
+                )
                 pending[ref] = (jobs, worker)
 
         for worker in self._alive:
@@ -257,6 +269,9 @@ class RayEvaluator(Evaluator):
             candidate, episode = np.divmod(result.jobs, n_episodes)
             returns[candidate, episode] = result.returns
             lengths[candidate, episode] = result.lengths
+            if result.obs_sums is not None:
+                counts, sums, squares = result.obs_sums
+                job_counts[result.jobs], job_sums[result.jobs], job_squares[result.jobs] = counts, sums, squares
             worker_seconds.append((worker, result.seconds))
             if not report_finished_episodes(algo, callback, result.n_steps, result.infos):
                 return None
@@ -270,7 +285,15 @@ class RayEvaluator(Evaluator):
             busiest_worker=float(per_worker.max()),
             chunks=n_chunks,
         )
-        return PopulationResult(returns=returns, lengths=lengths)
+        moments = None
+        if normalizer is not None:
+            moments = moments_from_sums(job_counts, job_sums, job_squares, normalizer.mean.numpy())
+        return PopulationResult(returns=returns, lengths=lengths, obs_moments=moments)
+
+    @staticmethod
+    def _moment_arrays(n_jobs: int, obs_dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-job observation sums of the whole iteration, filled in by job index as chunks come back."""
+        return np.zeros(n_jobs), np.zeros((n_jobs, obs_dim)), np.zeros((n_jobs, obs_dim))
 
     def close(self) -> None:
         """Release the actors (Ray itself stays up)."""

@@ -12,7 +12,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.common.distributions import DiagonalGaussian, SearchDistribution
 from sb3_vbppe.common.evaluation import Evaluator
-from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, MlpPolicy, ParameterPolicy
+from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy
 from sb3_vbppe.common.validation import check_real
 
 SelfEPHERW = TypeVar("SelfEPHERW", bound="EPHERW")
@@ -28,7 +28,7 @@ class EPHERW(ParameterExplorationAlgorithm):
     parameter) is reproduced; without it the entropy keeps falling (``docs/algorithm.md``, section "EPHE-RW and its std
     floor").
 
-    :param policy: the policy (``"MlpPolicy"``)
+    :param policy: the policy (``"MlpPolicy"``, ``"LinearPolicy"`` or a ``ParameterPolicy`` subclass)
     :param env: the environment to learn from
     :param population_size: ``J`` (the paper: 26)
     :param n_eval_episodes: ``K`` (the paper: 26)
@@ -40,6 +40,8 @@ class EPHERW(ParameterExplorationAlgorithm):
     :param ensemble_size: ``M``, parameter vectors averaged when acting; 0: act with the mean parameters
     :param reuse_iterations: ``L``: also weight the last ``L`` iterations' samples by importance sampling (paper
         section V.A, ``docs/algorithm.md`` section 10); 0 (default): the paper's algorithm
+    :param normalize_observations: ARS-style observation normalisation inside the policy, frozen during an iteration
+        and updated after it (:mod:`sb3_vbppe.common.obs_norm`); off by default (the paper has none)
     :param policy_kwargs: ``net_arch`` and ``activation_fn``
     :param stats_window_size: window of the episode statistics in the logs
     :param tensorboard_log: TensorBoard log folder
@@ -51,7 +53,7 @@ class EPHERW(ParameterExplorationAlgorithm):
     :param _init_setup_model: whether to build the model at construction
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy, "LinearPolicy": LinearPolicy}
     search_distribution: DiagonalGaussian
 
     def __init__(
@@ -67,6 +69,7 @@ class EPHERW(ParameterExplorationAlgorithm):
         init_std: float = 1.0,
         ensemble_size: int = DEFAULT_ENSEMBLE_SIZE,
         reuse_iterations: int = 0,
+        normalize_observations: bool = False,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -88,6 +91,7 @@ class EPHERW(ParameterExplorationAlgorithm):
             init_std=init_std,
             ensemble_size=ensemble_size,
             reuse_iterations=reuse_iterations,
+            normalize_observations=normalize_observations,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,

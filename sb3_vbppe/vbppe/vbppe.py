@@ -21,7 +21,7 @@ from sb3_vbppe.common.normal_gamma import (
     check_episodes_for_prior,
     mean_reward_posterior,
 )
-from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, MlpPolicy, ParameterPolicy
+from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy
 
 SelfVBPPE = TypeVar("SelfVBPPE", bound="VBPPE")
 
@@ -38,7 +38,7 @@ class VBPPE(ParameterExplorationAlgorithm):
     temperature solve (eqs. 10-14) and refits the Student-t by a weighted Normal-Gamma posterior (eq. 6) with the prior
     applied afresh. The first distribution is ``N(0, init_std**2)``.
 
-    :param policy: the policy (``"MlpPolicy"``)
+    :param policy: the policy (``"MlpPolicy"``, ``"LinearPolicy"`` or a ``ParameterPolicy`` subclass)
     :param env: the environment to learn from (Gym env, VecEnv with ``n_envs <= J * K``, or env id)
     :param population_size: ``J``, candidates per iteration (the paper: 26)
     :param n_eval_episodes: ``K``, episodes per candidate; needs ``prior.alpha0 + K/2 > 1`` (``K >= 4`` with the
@@ -54,6 +54,8 @@ class VBPPE(ParameterExplorationAlgorithm):
     :param ensemble_size: ``M``, parameter vectors averaged when acting (``u*``); 0: act with the mean parameters
     :param reuse_iterations: ``L``: also weight the last ``L`` iterations' samples by importance sampling (paper
         section V.A, ``docs/algorithm.md`` section 10); 0 (default): the paper's algorithm
+    :param normalize_observations: ARS-style observation normalisation inside the policy, frozen during an iteration
+        and updated after it (:mod:`sb3_vbppe.common.obs_norm`); off by default (the paper has none)
     :param policy_kwargs: ``net_arch`` (default ``[40, 40]``) and ``activation_fn`` (default ``th.nn.Tanh``)
     :param stats_window_size: window of the episode statistics in the logs
     :param tensorboard_log: TensorBoard log folder
@@ -65,7 +67,7 @@ class VBPPE(ParameterExplorationAlgorithm):
     :param _init_setup_model: whether to build the model at construction
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy, "LinearPolicy": LinearPolicy}
     search_distribution: DiagonalStudentT
 
     def __init__(
@@ -82,6 +84,7 @@ class VBPPE(ParameterExplorationAlgorithm):
         init_std: float = 1.0,
         ensemble_size: int = DEFAULT_ENSEMBLE_SIZE,
         reuse_iterations: int = 0,
+        normalize_observations: bool = False,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -104,6 +107,7 @@ class VBPPE(ParameterExplorationAlgorithm):
             init_std=init_std,
             ensemble_size=ensemble_size,
             reuse_iterations=reuse_iterations,
+            normalize_observations=normalize_observations,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,

@@ -79,9 +79,13 @@ INIT_STD_RANGE = (0.1, 2.0)
 #: EPHE-RW's ``min_std``, log-uniform: around the paper's 1e-3, which reproduces the paper's entropy; a floor keeps
 #: the Gaussian from collapsing (EPHE-RW's entropy keeps falling without one).
 MIN_STD_RANGE = (1e-4, 1e-1)
-#: Hidden layers of the policy, a categorical choice by name: one layer of 16 (the shipped MountainCar/MuJoCo entries),
-#: two of 32, and the paper's two of 40. The cost of an update grows with the number of weights.
-NET_ARCHS: dict[str, list[int]] = {"small": [16], "medium": [32, 32], "paper": [40, 40]}
+#: Hidden layers of the policy, a categorical choice by name: none (the linear policy of ARS, ``LinearPolicy``), one
+#: layer of 16 (the shipped MountainCar entry), two of 32, and the paper's two of 40. The cost of an update grows with
+#: the number of weights.
+NET_ARCHS: dict[str, list[int]] = {"linear": [], "small": [16], "medium": [32, 32], "paper": [40, 40]}
+#: Whether to normalise observations ARS-style (``normalize_observations``), a categorical choice: ARS's "V2" needs it
+#: on MuJoCo's unscaled observations; the paper's Pendulum does without.
+NORMALIZE_OBSERVATIONS = (False, True)
 #: The activation of the hidden layers, not searched: tanh, as in the paper and the shipped entries.
 ACTIVATION_FN: type[nn.Module] = nn.Tanh
 
@@ -112,6 +116,7 @@ def _sample_common(trial: optuna.Trial, n_envs: int, min_episodes: int) -> dict[
         "ess_fraction": trial.suggest_float("ess_fraction", *ESS_FRACTION_RANGE),
         "init_std": trial.suggest_float("init_std", *INIT_STD_RANGE, log=True),
         "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCHS)),
+        "normalize_observations": trial.suggest_categorical("normalize_observations", list(NORMALIZE_OBSERVATIONS)),
     }
 
 
@@ -123,7 +128,8 @@ def sample_vbppe_params(trial: optuna.Trial, n_actions: int, n_envs: int, additi
     :param n_actions: action dimension (unused)
     :param n_envs: number of training envs of the trial; the space keeps ``population_size * n_eval_episodes >= n_envs``
     :param additional_args: the zoo's extra information (unused)
-    :return: ``population_size``, ``n_eval_episodes``, ``kl_bound``, ``ess_fraction``, ``init_std``, ``policy_kwargs``
+    :return: ``population_size``, ``n_eval_episodes``, ``kl_bound``, ``ess_fraction``, ``init_std``,
+        ``normalize_observations``, ``policy_kwargs``
     """
     return convert_params(_sample_common(trial, n_envs, VBPPE_MIN_EVAL_EPISODES))
 

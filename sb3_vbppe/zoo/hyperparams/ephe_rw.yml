@@ -39,12 +39,66 @@ InvertedPendulum-v5:
   min_std: 0.001
   policy_kwargs: "dict(net_arch=[16], activation_fn=nn.Tanh)"
 
+# MuJoCo locomotion for benchmarks/mujoco.py (issue 11): ARS's linear policy with ARS-style observation
+# normalisation inside the policy, J = 16 candidates of K = 4 episodes (VBPPE's smallest K with the paper's
+# prior), n_envs = J * K / 4. Hand-set, NOT tuned yet: no -optimize study has been run for these entries (the
+# search space is sb3_vbppe/zoo/samplers.py); n_timesteps are the benchmark's equal-step budgets.
 Swimmer-v5:
   n_envs: 16
-  n_timesteps: !!float 2e6
-  policy: 'MlpPolicy'
+  n_timesteps: !!float 2e+06
+  policy: 'LinearPolicy'
   population_size: 16
   n_eval_episodes: 4
-  init_std: 0.5
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 0.25
   min_std: 0.001
-  policy_kwargs: "dict(net_arch=[16], activation_fn=nn.Tanh)"
+  normalize_observations: True
+
+InvertedDoublePendulum-v5:
+  n_envs: 16
+  n_timesteps: !!float 1e+06
+  policy: 'LinearPolicy'
+  population_size: 16
+  n_eval_episodes: 4
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 0.25
+  min_std: 0.001
+  normalize_observations: True
+
+Hopper-v5:
+  n_envs: 16
+  n_timesteps: !!float 3e+06
+  policy: 'LinearPolicy'
+  population_size: 16
+  n_eval_episodes: 4
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 0.25
+  min_std: 0.001
+  normalize_observations: True
+
+HalfCheetah-v5:
+  n_envs: 16
+  n_timesteps: !!float 3e+06
+  policy: 'LinearPolicy'
+  population_size: 16
+  n_eval_episodes: 4
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 0.25
+  min_std: 0.001
+  normalize_observations: True
+
+Walker2d-v5:
+  n_envs: 16
+  n_timesteps: !!float 3e+06
+  policy: 'LinearPolicy'
+  population_size: 16
+  n_eval_episodes: 4
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 0.25
+  min_std: 0.001
+  normalize_observations: True

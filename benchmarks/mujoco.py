@@ -1,0 +1,360 @@
+"""
+MuJoCo locomotion: VBPPE and EPHE-RW against sb3-contrib's ARS at equal env-step budgets, with rliable statistics.
+
+* VBPPE and EPHE-RW use their packaged zoo entries (``sb3_vbppe/zoo/hyperparams/{vbppe,ephe_rw}.yml``: LinearPolicy,
+  observation normalisation inside the policy, J = 16, K = 4).
+* ARS uses the RL Zoo's own ARS hyperparameters (rl_zoo3's ``hyperparams/ars.yml``, its ``-v4`` entries for our
+  ``-v5`` tasks): LinearPolicy, ``VecNormalize(norm_obs=True, norm_reward=False)`` where the zoo has it, its
+  ``n_delta``, ``n_top``, ``learning_rate``, ``delta_std`` and ``alive_bonus_offset``. The zoo has no
+  InvertedDoublePendulum entry for ARS: there :data:`ARS_FALLBACK` (its Hopper settings) is used.
+* Budgets (:data:`TASKS`): Swimmer-v5 2e6, InvertedDoublePendulum-v5 1e6, Hopper-v5 and HalfCheetah-v5 3e6 env
+  steps (the zoo's own ARS budgets are 2e6 for Swimmer, 7e6 for Hopper and 1.25e7 for HalfCheetah).
+* Every ``budget / EVAL_POINTS`` steps (at the first iteration end after it) the current policy is evaluated on
+  ``EVAL_EPISODES`` fresh episodes (seeds disjoint from training) with deterministic actions: VBPPE and EPHE-RW with
+  the ensemble u* and with the mean-parameter policy, ARS with its policy (under the training ``VecNormalize``
+  statistics, frozen).
+
+Each (algorithm, task, seed) writes ``runs/<algo>_<task>_seed<s>.csv`` when it finishes; a rerun skips what exists.
+Runs are interleaved (seed 0 of every algorithm and task first) so that an interrupted sweep has balanced seeds.
+
+    pip install -e ".[benchmarks,mujoco,zoo]" rliable
+    python -m benchmarks.mujoco --workers 2              # all runs, then the report
+    python -m benchmarks.mujoco --report-only           # table and figures from the runs there
+    python -m benchmarks.mujoco --smoke                 # a few thousand steps of everything (CI)
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import multiprocessing
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results" / "mujoco"
+#: task -> env-step budget of every algorithm
+TASKS: dict[str, int] = {
+    "Swimmer-v5": 2_000_000,
+    "InvertedDoublePendulum-v5": 1_000_000,
+    "Hopper-v5": 3_000_000,
+    "HalfCheetah-v5": 3_000_000,
+}
+ALGOS = ("vbppe", "ephe_rw", "ars")
+SEEDS = 5
+EVAL_EPISODES = 10
+EVAL_POINTS = 20
+EVAL_SEED_OFFSET = 3_000_000
+#: What the RL Zoo's benchmark table reports for ARS (one run each, at the zoo's budgets), for the README's comparison
+#: and as the normalising score (see :data:`REFERENCE_SCORES`).
+ZOO_ARS_REPORTED = {"Swimmer-v5": 355.0, "Hopper-v5": 3344.0, "HalfCheetah-v5": 4815.0}
+#: Scores are normalised per task as ``(score - random) / (reference - random)``: the reference is the zoo's ARS score
+#: where it reports one, and for InvertedDoublePendulum the task's ceiling (10 per step for 1000 steps is its largest
+#: possible return; the best policies get about 9,360). ``random`` is a uniformly random policy's mean return,
+#: measured here on 100 episodes.
+REFERENCE_SCORES = {**ZOO_ARS_REPORTED, "InvertedDoublePendulum-v5": 10_000.0}
+#: ARS settings where the zoo has none (InvertedDoublePendulum): the zoo's Hopper entry.
+ARS_FALLBACK = "Hopper-v4"
+COLUMNS = ["timesteps", "eval_return", "eval_std", "eval_mean_policy", "wall_seconds"]
+
+
+def zoo_entry(algo: str, task: str) -> dict[str, Any]:
+    """The hyperparameters of ``algo`` for ``task``: ours from the packaged files, ARS's from rl_zoo3's."""
+    import yaml
+
+    if algo == "ars":
+        import rl_zoo3
+
+        path = Path(rl_zoo3.__file__).parent / "hyperparams" / "ars.yml"
+        entries = yaml.safe_load(path.read_text())
+        return dict(entries.get(task.replace("-v5", "-v4"), entries[ARS_FALLBACK]))
+    from sb3_vbppe.zoo import hyperparams_file
+
+    return dict(yaml.safe_load(hyperparams_file(algo).read_text())[task])
+
+
+def build(algo: str, task: str, seed: int) -> tuple[Any, Any]:
+    """The model and its training VecEnv (a VecNormalize for ARS where the zoo has it)."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+    from torch import nn
+
+    params = zoo_entry(algo, task)
+    params.pop("n_timesteps", None)
+    n_envs = int(params.pop("n_envs", 1))
+    normalize = params.pop("normalize", None)
+    policy = params.pop("policy")
+    if "policy_kwargs" in params:
+        params["policy_kwargs"] = eval(params["policy_kwargs"], {"nn": nn, "dict": dict})
+    env = make_vec_env(task, n_envs=n_envs, seed=seed)
+    if normalize:
+        env = VecNormalize(env, **eval(normalize, {"dict": dict}))
+    if algo == "ars":
+        from sb3_contrib import ARS
+
+        return ARS(policy, env, seed=seed, **params), env
+    from sb3_vbppe import EPHERW, VBPPE
+
+    return {"vbppe": VBPPE, "ephe_rw": EPHERW}[algo](policy, env, seed=seed, **params), env
+
+
+def evaluate(
+    model: Any, task: str, seed: int, train_env: Any, mean_policy: bool = False, episodes: int = EVAL_EPISODES
+) -> tuple[float, float]:
+    """Mean and std of the returns of ``episodes`` deterministic episodes, each from its own seed."""
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    returns = []
+    for episode in range(episodes):
+        env = DummyVecEnv([lambda: gym.make(task)])
+        if isinstance(train_env, VecNormalize):
+            env = VecNormalize(env, training=False, norm_obs=train_env.norm_obs, norm_reward=False)
+            env.obs_rms = train_env.obs_rms.copy()
+        env.seed(EVAL_SEED_OFFSET + 1000 * seed + episode)
+        obs, done, total = env.reset(), False, 0.0
+        while not done:
+            if mean_policy:
+                with model.policy.mean_parameters():
+                    action, _ = model.predict(obs, deterministic=True)
+            else:
+                action, _ = model.predict(obs, deterministic=True)
+            obs, reward, dones, _ = env.step(action)  # raw rewards (norm_reward=False)
+            done = bool(dones[0])
+            total += float(reward[0])
+        returns.append(total)
+        env.close()
+    return float(np.mean(returns)), float(np.std(returns))
+
+
+def run_one(job: tuple[str, str, int, int, int, int, Path]) -> str:
+    """Train one (algorithm, task, seed) with evaluations; write its CSV."""
+    algo, task, seed, budget, eval_every, episodes, out = job
+    import torch as th
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    th.set_num_threads(1)
+    model, env = build(algo, task, seed)
+    rows: list[dict[str, Any]] = []
+    start = time.time()
+    next_eval = [0]
+
+    def record() -> None:
+        u_star, spread = evaluate(model, task, seed, env, episodes=episodes)
+        mean_policy = evaluate(model, task, seed, env, True, episodes)[0] if algo != "ars" else ""
+        rows.append(
+            dict(
+                timesteps=model.num_timesteps,
+                eval_return=u_star,
+                eval_std=spread,
+                eval_mean_policy=mean_policy,
+                wall_seconds=round(time.time() - start, 1),
+            )
+        )
+        next_eval[0] += eval_every
+
+    class Evaluate(BaseCallback):
+        """Evaluates at the first rollout start (iteration boundary) after every ``eval_every`` steps."""
+
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_start(self) -> None:
+            if self.model.num_timesteps >= next_eval[0]:
+                record()
+
+    model.learn(budget, callback=Evaluate())
+    record()
+    path = out / "runs" / f"{algo}_{task}_seed{seed}.csv"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    tmp.replace(path)
+    return f"{algo} {task} seed {seed}: {time.time() - start:.0f} s, final {rows[-1]['eval_return']:.1f}"
+
+
+def random_scores(out: Path, episodes: int = 100) -> dict[str, float]:
+    """Mean return of a uniformly random policy per task (cached in ``random_scores.csv``)."""
+    import gymnasium as gym
+
+    path = out / "random_scores.csv"
+    if path.exists():
+        with open(path) as file:
+            return {row["task"]: float(row["random"]) for row in csv.DictReader(file)}
+    scores = {}
+    for task in TASKS:
+        env = gym.make(task)
+        env.action_space.seed(0)
+        total = 0.0
+        for episode in range(episodes):
+            env.reset(seed=EVAL_SEED_OFFSET - 1 - episode)
+            done = False
+            while not done:
+                _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+                total += float(reward)
+                done = terminated or truncated
+        scores[task] = total / episodes
+    out.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(["task", "random"])
+        writer.writerows(scores.items())
+    return scores
+
+
+def load_runs(out: Path) -> dict[tuple[str, str], list[dict[str, np.ndarray]]]:
+    runs: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
+    for algo in ALGOS:
+        for task in TASKS:
+            for seed in range(100):
+                path = out / "runs" / f"{algo}_{task}_seed{seed}.csv"
+                if not path.exists():
+                    continue
+                with open(path) as file:
+                    rows = list(csv.DictReader(file))
+                data = {c: np.array([float(r[c]) if r[c] != "" else np.nan for r in rows]) for c in COLUMNS}
+                runs.setdefault((algo, task), []).append(data)
+    return runs
+
+
+def report(out: Path, random_episodes: int = 100) -> str:
+    from rliable import library as rly
+    from rliable import metrics
+
+    runs = load_runs(out)
+    if not runs:
+        return "no runs yet"
+    random = random_scores(out, random_episodes)
+    lines = [
+        "| task | budget | algorithm | seeds | final score: IQM [95% CI] | mean [95% CI] | mean-parameter policy (mean) |",
+        "|---|---:|---|---:|---:|---:|---:|",
+    ]
+    finals: dict[str, dict[str, np.ndarray]] = {algo: {} for algo in ALGOS}
+    for task, budget in TASKS.items():
+        for algo in ALGOS:
+            seeds = runs.get((algo, task), [])
+            if not seeds:
+                continue
+            final = np.array([[d["eval_return"][-1]] for d in seeds])
+            finals[algo][task] = final
+            scores = {algo: final}
+            iqm, iqm_ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000)
+            mean, mean_ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_mean(x)]), reps=2000)
+            mean_policy = "-"
+            if algo != "ars":
+                mean_policy = f"{np.mean([d['eval_mean_policy'][-1] for d in seeds]):.1f}"
+            lines.append(
+                f"| {task} | {budget:.0e} | {algo} | {len(seeds)} | {iqm[algo][0]:.1f} [{iqm_ci[algo][0, 0]:.1f}, "
+                f"{iqm_ci[algo][1, 0]:.1f}] | {mean[algo][0]:.1f} [{mean_ci[algo][0, 0]:.1f}, {mean_ci[algo][1, 0]:.1f}] | "
+                f"{mean_policy} |"
+            )
+    # Aggregate over the tasks every algorithm has runs of, with normalised scores.
+    common = [t for t in TASKS if all(t in finals[a] for a in ALGOS)]
+    if common:
+        n_seeds = min(finals[a][t].shape[0] for a in ALGOS for t in common)
+
+        def normalised(algo: str) -> np.ndarray:
+            return np.array(
+                [(finals[algo][t][:n_seeds, 0] - random[t]) / (REFERENCE_SCORES[t] - random[t]) for t in common]
+            ).T  # (seeds, tasks)
+
+        scores = {algo: normalised(algo) for algo in ALGOS}
+        aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])  # noqa: E731
+        point, ci = rly.get_interval_estimates(scores, aggregate, reps=2000)
+        lines += ["", f"Aggregate over {', '.join(common)} ({n_seeds} seeds each), normalised scores:", ""]
+        lines += ["| algorithm | IQM [95% CI] | mean [95% CI] |", "|---|---:|---:|"]
+        for algo in ALGOS:
+            lines.append(
+                f"| {algo} | {point[algo][0]:.3f} [{ci[algo][0, 0]:.3f}, {ci[algo][1, 0]:.3f}] | "
+                f"{point[algo][1]:.3f} [{ci[algo][0, 1]:.3f}, {ci[algo][1, 1]:.3f}] |"
+            )
+        figures(runs, scores, random, out)
+    lines += ["", "Random-policy scores (100 episodes): " + ", ".join(f"{t} {s:.1f}" for t, s in random.items())]
+    return "\n".join(lines)
+
+
+def figures(runs: dict, scores: dict[str, np.ndarray], random: dict[str, float], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rliable import library as rly
+    from rliable import metrics, plot_utils
+
+    thresholds = np.linspace(0.0, 1.5, 61)
+    profiles, profile_cis = rly.create_performance_profile(scores, thresholds)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    plot_utils.plot_performance_profiles(
+        profiles, thresholds, performance_profile_cis=profile_cis, ax=ax, xlabel=r"normalised score $\tau$"
+    )
+    ax.legend(list(scores))
+    fig.tight_layout()
+    fig.savefig(out / "performance_profile.png", dpi=100)
+    plt.close(fig)
+
+    tasks = [t for t in TASKS if any((a, t) in runs for a in ALGOS)]
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.6), squeeze=False)
+    for ax, task in zip(axes[0], tasks, strict=True):
+        grid = np.linspace(0, TASKS[task], EVAL_POINTS + 1)
+        for algo in ALGOS:
+            seeds = runs.get((algo, task), [])
+            if not seeds:
+                continue
+            curves = np.array([np.interp(grid, d["timesteps"], d["eval_return"]) for d in seeds])  # (seeds, points)
+            iqm, ci = rly.get_interval_estimates(
+                {algo: curves[:, None, :]},
+                lambda x: np.array([metrics.aggregate_iqm(x[:, :, j]) for j in range(x.shape[-1])]),
+                reps=500,
+            )
+            ax.plot(grid, iqm[algo], label=f"{algo} ({len(seeds)} seeds)")
+            ax.fill_between(grid, ci[algo][0], ci[algo][1], alpha=0.2)
+        ax.set_title(task)
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0][0].set_ylabel("return (IQM over seeds, 95% CI)")
+    fig.tight_layout()
+    fig.savefig(out / "sample_efficiency.png", dpi=100)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seeds", type=int, default=SEEDS)
+    parser.add_argument("--algos", nargs="*", default=list(ALGOS), choices=list(ALGOS))
+    parser.add_argument("--tasks", nargs="*", default=list(TASKS), choices=list(TASKS))
+    parser.add_argument("--output", type=Path, default=RESULTS)
+    parser.add_argument("--report-only", action="store_true")
+    parser.add_argument("--smoke", action="store_true", help="2,000 steps per run, 1 seed, 2 evaluations of 1 episode")
+    args = parser.parse_args()
+    out = args.output
+    if not args.report_only:
+        budget_of = (lambda task: 2_000) if args.smoke else (lambda task: TASKS[task])
+        points, episodes = (2, 1) if args.smoke else (EVAL_POINTS, EVAL_EPISODES)
+        jobs = [
+            (algo, task, seed, budget_of(task), max(budget_of(task) // points, 1), episodes, out)
+            for seed in range(1 if args.smoke else args.seeds)
+            for task in args.tasks
+            for algo in args.algos
+            if not (out / "runs" / f"{algo}_{task}_seed{seed}.csv").exists()
+        ]
+        print(f"{len(jobs)} runs to do with {args.workers} workers", flush=True)
+        start = time.time()
+        with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
+            for summary in pool.imap_unordered(run_one, jobs):
+                print(f"done: {summary}  [{time.time() - start:.0f} s]", flush=True)
+        print(f"all runs finished in {time.time() - start:.0f} s wall-clock", flush=True)
+    text = report(out, 3 if args.smoke else 100)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "table.md").write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

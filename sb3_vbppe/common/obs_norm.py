@@ -1,0 +1,158 @@
+"""
+Observation normalisation as in ARS "V2" (Mania et al. 2018): a running mean and variance of the observations, part
+of the policy, frozen during an iteration and updated after it from all observations of its episodes.
+
+* :class:`ObservationNormalizer` is the policy's state (an ``nn.Module`` of float64 buffers, saved and loaded with
+  the model). The network sees ``(x - mean) / sqrt(var + EPSILON)``, in rollouts and in ``predict`` alike.
+* :class:`JobMoments` collects, during an iteration, each job's (episode's) count, sum and sum of squares of its
+  observations, shifted by the frozen mean. Per-job sums make the iteration's statistics independent of which slot or
+  worker ran a job (the Ray workers return their jobs' sums), and they are combined in job order.
+* :meth:`ObservationNormalizer.update` merges an iteration's moments into the running ones (Chan, Golub and LeVeque's
+  parallel mean/variance update).
+
+Unlike wrapping the env in SB3's ``VecNormalize``, whose statistics move at every step (so the candidates of one
+iteration are evaluated under different normalisations, and the statistics must be saved beside the model), every
+candidate of an iteration here sees the same normalisation, and the statistics are part of the saved policy.
+Normalised observations are not clipped (ARS does not clip; ``VecNormalize`` clips at 10 by default).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import torch as th
+from torch import nn
+
+
+class ParameterPolicyLike(Protocol):
+    """What :class:`RolloutInputs` needs of a policy."""
+
+    obs_normalizer: ObservationNormalizer | None
+
+    def obs_to_array(self, observation: np.ndarray) -> np.ndarray: ...
+
+
+#: Added to the variance before the square root (as SB3's ``VecNormalize``): constant features stay finite.
+EPSILON = 1e-8
+
+
+@dataclass(frozen=True)
+class ObservationMoments:
+    """Count, mean and sum of squared deviations ``m2`` (float64, per feature) of a set of observations."""
+
+    count: float
+    mean: np.ndarray
+    m2: np.ndarray
+
+
+class ObservationNormalizer(nn.Module):
+    """
+    Running mean and variance of ``obs_dim`` features; starts at mean 0, variance 1 and count 0.
+
+    :param obs_dim: number of (flattened) features
+    """
+
+    count: th.Tensor
+    mean: th.Tensor
+    var: th.Tensor
+
+    def __init__(self, obs_dim: int) -> None:
+        super().__init__()
+        self.register_buffer("count", th.zeros((), dtype=th.float64))
+        self.register_buffer("mean", th.zeros(obs_dim, dtype=th.float64))
+        self.register_buffer("var", th.ones(obs_dim, dtype=th.float64))
+
+    def shift_and_scale(self) -> tuple[np.ndarray, np.ndarray]:
+        """The float32 ``mean`` and ``sqrt(var + EPSILON)`` the network's inputs are normalised with."""
+        return self.mean.numpy().astype(np.float32), np.sqrt(self.var.numpy() + EPSILON).astype(np.float32)
+
+    def normalize(self, features: np.ndarray) -> np.ndarray:
+        """Normalised float32 features ``(n, obs_dim)`` (a new array)."""
+        shift, scale = self.shift_and_scale()
+        out = features - shift
+        out /= scale
+        return out
+
+    def normalize_tensor(self, features: th.Tensor) -> th.Tensor:
+        """:meth:`normalize` for a float32 tensor on any device (``predict``)."""
+        shift, scale = (th.as_tensor(a, device=features.device) for a in self.shift_and_scale())
+        return (features - shift) / scale
+
+    def update(self, moments: ObservationMoments) -> None:
+        """Merge an iteration's moments into the running statistics (parallel update; exact for count 0)."""
+        if moments.count <= 0:
+            return
+        count_a, mean_a = float(self.count), self.mean.numpy()
+        m2_a = self.var.numpy() * count_a
+        count = count_a + moments.count
+        delta = moments.mean - mean_a
+        mean = mean_a + delta * (moments.count / count)
+        m2 = m2_a + moments.m2 + delta**2 * (count_a * moments.count / count)
+        self.count.fill_(count)
+        self.mean.copy_(th.as_tensor(mean))
+        self.var.copy_(th.as_tensor(m2 / count))
+
+
+class JobMoments:
+    """
+    Per-job shifted sums of the observations fed to the network during one iteration.
+
+    :param n_jobs: number of jobs (``J * K``, or a worker's chunk)
+    :param shift: the frozen mean the sums are taken around (float64, ``(obs_dim,)``)
+    """
+
+    def __init__(self, n_jobs: int, shift: np.ndarray) -> None:
+        self.shift = np.asarray(shift, dtype=np.float64)
+        self.counts = np.zeros(n_jobs)
+        self.sums = np.zeros((n_jobs, self.shift.shape[0]))
+        self.squares = np.zeros((n_jobs, self.shift.shape[0]))
+
+    def add(self, features: np.ndarray, jobs: np.ndarray) -> None:
+        """Add one observation per row of ``features`` to the job of that row (``jobs`` are distinct)."""
+        deviation = features - self.shift
+        self.counts[jobs] += 1.0
+        self.sums[jobs] += deviation
+        self.squares[jobs] += deviation * deviation
+
+    def moments(self) -> ObservationMoments:
+        """The moments of all jobs' observations together (sums taken in job order)."""
+        return moments_from_sums(self.counts, self.sums, self.squares, self.shift)
+
+
+def moments_from_sums(counts: np.ndarray, sums: np.ndarray, squares: np.ndarray, shift: np.ndarray) -> ObservationMoments:
+    """Combine per-job shifted sums ``(n_jobs,)``, ``(n_jobs, d)``, ``(n_jobs, d)`` into :class:`ObservationMoments`."""
+    count = float(counts.sum())
+    if count == 0.0:
+        return ObservationMoments(0.0, np.asarray(shift, dtype=np.float64).copy(), np.zeros(shift.shape[0]))
+    total, total_sq = sums.sum(axis=0), squares.sum(axis=0)
+    return ObservationMoments(count, shift + total / count, np.maximum(total_sq - total * total / count, 0.0))
+
+
+class RolloutInputs:
+    """
+    The rollouts' seam: observations to the network's float32 inputs for one iteration. Without normalisation it is
+    the policy's ``obs_to_array``; with it, it also records each job's moments and applies the frozen normalisation.
+
+    :param policy: the policy (its ``obs_to_array`` and ``obs_normalizer``)
+    :param n_jobs: the jobs of this iteration (or chunk), indexed ``0 .. n_jobs - 1``
+    """
+
+    def __init__(self, policy: ParameterPolicyLike, n_jobs: int) -> None:
+        self.obs_to_array = policy.obs_to_array
+        normalizer = policy.obs_normalizer
+        self.moments = None if normalizer is None else JobMoments(n_jobs, normalizer.mean.numpy())
+        self._normalizer = normalizer
+
+    def __call__(self, observations: np.ndarray, jobs: np.ndarray) -> np.ndarray:
+        """Inputs for a batch of observations; ``jobs[i]`` is the job of row ``i`` (negative: an idle slot)."""
+        features = self.obs_to_array(observations)
+        if self.moments is None or self._normalizer is None:
+            return features
+        busy = jobs >= 0
+        if busy.all():
+            self.moments.add(features, jobs)
+        else:
+            self.moments.add(features[busy], jobs[busy])
+        return self._normalizer.normalize(features)
