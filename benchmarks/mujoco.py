@@ -27,12 +27,13 @@ from __future__ import annotations
 
 import argparse
 import csv
-import multiprocessing
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from benchmarks._runs import run_all, write_rows
 
 RESULTS = Path(__file__).resolve().parent / "results" / "mujoco"
 #: task -> env-step budget of every algorithm
@@ -169,12 +170,7 @@ def run_one(job: tuple[str, str, int, int, int, int, Path]) -> str:
     record()
     path = out / "runs" / f"{algo}_{task}_seed{seed}.csv"
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
-    tmp.replace(path)
+    write_rows(path, COLUMNS, rows)
     return f"{algo} {task} seed {seed}: {time.time() - start:.0f} s, final {rows[-1]['eval_return']:.1f}"
 
 
@@ -344,12 +340,7 @@ def main() -> None:
             for algo in args.algos
             if not (out / "runs" / f"{algo}_{task}_seed{seed}.csv").exists()
         ]
-        print(f"{len(jobs)} runs to do with {args.workers} workers", flush=True)
-        start = time.time()
-        with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
-            for summary in pool.imap_unordered(run_one, jobs):
-                print(f"done: {summary}  [{time.time() - start:.0f} s]", flush=True)
-        print(f"all runs finished in {time.time() - start:.0f} s wall-clock", flush=True)
+        run_all(jobs, run_one, args.workers)
     text = report(out, 3 if args.smoke else 100)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(text + "\n")

@@ -24,12 +24,13 @@ from __future__ import annotations
 
 import argparse
 import csv
-import multiprocessing
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from benchmarks._runs import IterationEnd, run_all, write_rows
 
 RESULTS = Path(__file__).resolve().parent / "results" / "paper"
 ITERATION_STEPS = 26 * 26 * 200
@@ -67,7 +68,6 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
     """Train one seed of one run and write its curve; returns a one-line summary."""
     run, seed, iterations, eval_every, out = job
     import torch as th
-    from stable_baselines3.common.callbacks import BaseCallback
 
     from sb3_vbppe import EPHERW, VBPPE
     from sb3_vbppe.envs import evaluate_pendulum, make_vec_pendulum
@@ -114,27 +114,14 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
                 flush=True,
             )
 
-    class Recorder(BaseCallback):
-        def _on_step(self) -> bool:
-            return True
-
-        def _on_rollout_start(self) -> None:
-            if model._n_updates > len(rows):
-                record()
-
     start = time.time()
-    model.learn(iterations * ITERATION_STEPS, callback=Recorder(), log_interval=10, tb_log_name=f"{run}_seed{seed}")
+    model.learn(iterations * ITERATION_STEPS, callback=IterationEnd(record), log_interval=10, tb_log_name=f"{run}_seed{seed}")
     record()  # the last iteration
     elapsed = time.time() - start
     curves = out / "curves"
     curves.mkdir(parents=True, exist_ok=True)
     path = curves / f"{run}_seed{seed}.csv"
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
-    tmp.replace(path)
+    write_rows(path, COLUMNS, rows)
     with open(curves / "timing.csv", "a") as file:
         file.write(f"{run},{seed},{iterations},{elapsed:.1f}\n")
     return f"{run} seed {seed}: {elapsed:.0f} s, final entropy {rows[-1]['entropy_per_param']:.3f}"
@@ -257,12 +244,7 @@ def main() -> None:
         ]
         # Interleave the algorithms so that an interrupted experiment has seeds of each.
         jobs.sort(key=lambda job: (job[1], list(RUNS).index(job[0])))
-        print(f"{len(jobs)} runs to do with {args.workers} workers", flush=True)
-        start = time.time()
-        with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
-            for summary in pool.imap_unordered(run_one, jobs):
-                print(f"done: {summary}  [{time.time() - start:.0f} s]", flush=True)
-        print(f"all runs finished in {time.time() - start:.0f} s wall-clock", flush=True)
+        run_all(jobs, run_one, args.workers)
     text = report(out)
     (out / "tables.md").write_text(text + "\n")
     print(text)

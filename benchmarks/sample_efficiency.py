@@ -23,13 +23,14 @@ from __future__ import annotations
 
 import argparse
 import csv
-import multiprocessing
 import time
 import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from benchmarks._runs import IterationEnd, run_all, write_rows
 
 RESULTS = Path(__file__).resolve().parent / "results" / "sample_efficiency"
 EPISODE_STEPS = 200
@@ -51,12 +52,30 @@ def variant_name(algo: str, population: int, episodes: int, reuse: int = 0) -> s
 
 
 def parse_variant(name: str) -> tuple[str, int, int, int]:
-    """``(algo, J, K, L)`` of a variant name."""
-    parts = name.split("_")
-    reuse = int(parts.pop()[1:]) if parts[-1].startswith("L") else 0
-    episodes = int(parts.pop()[1:])
-    population = int(parts.pop()[1:])
-    return "_".join(parts), population, episodes, reuse
+    """``(algo, J, K, L)`` of a variant name (see :func:`variant_kwargs` for the other settings it may name)."""
+    algo = next(a for a in ALGOS if name.startswith(a + "_"))
+    tokens = {token[0]: token[1:] for token in name[len(algo) + 1 :].split("_")}
+    return algo, int(tokens["J"]), int(tokens["K"]), int(tokens.get("L", 0))
+
+
+def variant_kwargs(name: str) -> dict[str, Any]:
+    """
+    The constructor settings a variant name gives beyond the paper's: ``J<n>`` population, ``K<n>`` episodes per
+    candidate, ``L<n>`` reused iterations, ``A<h>x<h>...`` hidden layers (``A0``: linear), ``S<x>`` init_std,
+    ``D<x>`` KL bound; e.g. ``vbppe_J16_K4_L2_A16_S0.5_D1``.
+    """
+    algo, population, episodes, reuse = parse_variant(name)
+    tokens = {token[0]: token[1:] for token in name[len(algo) + 1 :].split("_")}
+    kwargs: dict[str, Any] = dict(ALGOS[algo][1], population_size=population, n_eval_episodes=episodes)
+    if reuse:
+        kwargs["reuse_iterations"] = reuse
+    if "A" in tokens:
+        kwargs["policy_kwargs"] = dict(net_arch=[int(h) for h in tokens["A"].split("x") if int(h) > 0])
+    if "S" in tokens:
+        kwargs["init_std"] = float(tokens["S"])
+    if "D" in tokens:
+        kwargs["kl_bound"] = float(tokens["D"])
+    return kwargs
 
 
 def sweep_variants(sweep: str, reuse_j: int, reuse_k: int) -> list[str]:
@@ -69,25 +88,14 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
     """Train one seed of one variant and write its curve; returns a one-line summary."""
     variant, seed, budget, eval_every, out = job
     import torch as th
-    from stable_baselines3.common.callbacks import BaseCallback
 
     from sb3_vbppe import EPHERW, VBPPE
     from sb3_vbppe.envs import evaluate_pendulum, make_vec_pendulum
 
     th.set_num_threads(1)
-    algo_key, population, episodes, reuse = parse_variant(variant)
-    algo_name, kwargs = ALGOS[algo_key]
-    algo = {"VBPPE": VBPPE, "EPHERW": EPHERW}[algo_name]
-    if reuse:
-        kwargs = dict(kwargs, reuse_iterations=reuse)
-    model = algo(
-        "MlpPolicy",
-        make_vec_pendulum(population * episodes, seed=seed),
-        population_size=population,
-        n_eval_episodes=episodes,
-        seed=seed,
-        **kwargs,
-    )
+    algo_key, population, episodes, _ = parse_variant(variant)
+    algo = {"VBPPE": VBPPE, "EPHERW": EPHERW}[ALGOS[algo_key][0]]
+    model = algo("MlpPolicy", make_vec_pendulum(population * episodes, seed=seed), seed=seed, **variant_kwargs(variant))
     rows: list[dict[str, Any]] = []
     marks = sorted({*range(eval_every, budget + 1, eval_every), *BUDGETS})
     pending = [m for m in marks if m <= budget]
@@ -108,27 +116,14 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
             row["u_star"] = float(evaluate_pendulum(model, EVAL_EPISODES, eval_seed).mean())
         rows.append(row)
 
-    class Recorder(BaseCallback):
-        def _on_step(self) -> bool:
-            return True
-
-        def _on_rollout_start(self) -> None:
-            if model._n_updates > len(rows):
-                record()
-
     start = time.time()
-    model.learn(budget, callback=Recorder(), log_interval=None)
+    model.learn(budget, callback=IterationEnd(record), log_interval=None)
     record()
     elapsed = time.time() - start
     curves = out / "curves"
     curves.mkdir(parents=True, exist_ok=True)
     path = curves / f"{variant}_seed{seed}.csv"
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
-    tmp.replace(path)
+    write_rows(path, COLUMNS, rows)
     with open(curves / "timing.csv", "a") as file:
         file.write(f"{variant},{seed},{budget},{elapsed:.1f}\n")
     final = [r["u_star"] for r in rows if r["u_star"] != ""][-1]
@@ -208,16 +203,32 @@ def figure(curves: dict[str, list[dict[str, np.ndarray]]], out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    groups: dict[tuple[str, int, int], list[str]] = {}
+    def extras(variant: str) -> str:
+        algo = parse_variant(variant)[0]
+        return "_".join(t for t in variant[len(algo) + 1 :].split("_") if t[0] in "ASD")
+
+    # Panels: per algorithm, the K sweep for each J; the reuse sweep with its L = 0 baseline; other settings.
+    panels: dict[tuple[str, str], list[tuple[str, str]]] = {}
     for variant in curves:
         algo, population, episodes, reuse = parse_variant(variant)
-        key = (algo, population, 0 if not reuse else episodes)
-        groups.setdefault(key, []).append(variant)
-    keys = sorted(groups)
+        if extras(variant):
+            panels.setdefault((algo, "other settings"), []).append((variant, variant[len(algo) + 1 :]))
+        elif reuse:
+            panels.setdefault((algo, f"J={population}, K={episodes}, reuse"), []).append((variant, f"L={reuse}"))
+        else:
+            panels.setdefault((algo, f"J={population}"), []).append((variant, f"K={episodes}"))
+    for (algo, title), members in panels.items():
+        members.sort(key=lambda member: (parse_variant(member[0])[2:], member[1]))
+        if title.endswith("reuse"):
+            population, episodes = (int(x.split("=")[1]) for x in title.split(", ")[:2])
+            base = variant_name(algo, population, episodes)
+            if base in curves:
+                members.insert(0, (base, "L=0"))
+    keys = sorted(panels)
     fig, axes = plt.subplots(1, len(keys), figsize=(4.6 * len(keys), 3.8), sharey=True, squeeze=False)
     grid = np.geomspace(1e5, max(BUDGETS), 120)
     for ax, key in zip(axes[0], keys, strict=True):
-        for variant in sorted(groups[key], key=lambda v: parse_variant(v)[2:]):
+        for variant, label in panels[key]:
             runs = curves[variant]
             curves_on_grid = []
             for d in runs:
@@ -227,12 +238,9 @@ def figure(curves: dict[str, list[dict[str, np.ndarray]]], out: Path) -> None:
             with np.errstate(all="ignore"), warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # grid points before a run's first evaluation
                 q1, q2, q3 = np.nanpercentile(stacked, [25, 50, 75], axis=0)
-            _, _, episodes, reuse = parse_variant(variant)
-            label = f"L={reuse}" if reuse else f"K={episodes}"
-            (line,) = ax.plot(grid, q2, label=label, lw=1.2)
+            (line,) = ax.plot(grid, q2, label=f"{label} ({len(runs)})", lw=1.2)
             ax.fill_between(grid, q1, q3, color=line.get_color(), alpha=0.2)
-        algo, population, reuse_k = key
-        title = f"{algo}, J={population}" + (f", K={reuse_k}, reuse" if reuse_k else "")
+        title = f"{key[0]}, {key[1]}"
         ax.set_title(title)
         ax.set_xscale("log")
         ax.set_xlabel("env steps")
@@ -271,12 +279,7 @@ def main() -> None:
             for variant in variants
             if not (out / "curves" / f"{variant}_seed{seed}.csv").exists()
         ]
-        print(f"{len(jobs)} runs to do with {args.workers} workers", flush=True)
-        start = time.time()
-        with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
-            for summary in pool.imap_unordered(run_one, jobs):
-                print(f"done: {summary}  [{time.time() - start:.0f} s]", flush=True)
-        print(f"all runs finished in {time.time() - start:.0f} s wall-clock", flush=True)
+        run_all(jobs, run_one, args.workers)
     text = report(out)
     (out / "table.md").write_text(text + "\n")
     print(text)
