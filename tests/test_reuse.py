@@ -181,3 +181,15 @@ def test_validation():
         make(reuse=-1)
     with pytest.raises(TypeError, match="reuse_iterations"):
         make(reuse=1.5)
+
+
+def test_reuse_with_observation_normalisation_warns():
+    with pytest.warns(UserWarning, match="stale"):
+        VBPPE(
+            "MlpPolicy",
+            make_vec_pendulum(16, seed=0),
+            population_size=4,
+            n_eval_episodes=4,
+            reuse_iterations=1,
+            normalize_observations=True,
+        )

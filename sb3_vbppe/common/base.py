@@ -22,6 +22,7 @@ import io
 import pathlib
 import sys
 import time
+import warnings
 from abc import abstractmethod
 from collections import deque
 from collections.abc import Iterable
@@ -155,6 +156,13 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.reuse_iterations = reuse_iterations
         self.normalize_observations = normalize_observations
         self._validate_hyperparameters()
+        if reuse_iterations and normalize_observations:
+            warnings.warn(
+                "reuse_iterations with normalize_observations: a reused candidate's returns were measured under the "
+                "observation statistics of its own iteration, so its score is stale once they move "
+                "(docs/algorithm.md, section 10)",
+                stacklevel=2,
+            )
         if seed is not None:
             check_int("seed", seed, low=0)
         if env is not None:
