@@ -10,7 +10,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_vbppe import EPHERW, VBPPE
 from sb3_vbppe.common.distributions import DiagonalStudentT
-from sb3_vbppe.common.reuse import MIN_RATIO, ReuseBuffer, truncate_log_ratios
+from sb3_vbppe.common.reuse import MIN_RATIO, MIN_REUSE_ESS_FRACTION, ReuseBuffer, importance_ess, truncate_log_ratios
 from sb3_vbppe.common.temperature import solve_temperature
 from sb3_vbppe.envs import make_vec_pendulum
 
@@ -99,19 +99,42 @@ def test_no_reuse_and_zero_log_ratios_are_the_plain_solve():
 
 def test_guards_drop_and_truncate():
     distribution = DiagonalStudentT(5.0, np.zeros(1), np.ones(1))
-    buffer = ReuseBuffer(1, 3, 1)
-    theta_old = np.array([[0.0], [0.5], [8.0]])
-    log_p_old = distribution.log_prob(th.as_tensor(theta_old)).numpy()
-    # Sample 0: q much smaller than p there (ratio 1e6: truncated); sample 1: ratio 1; sample 2: ratio 1e-5 (dropped).
-    buffer.add(theta_old, log_p_old - np.log([1e6, 1.0, 1e-5]), np.zeros(3), np.zeros(3))
-    new = np.array([[0.1], [-0.2], [0.3]])
-    pooled = buffer.pool(distribution, new, distribution.log_prob(th.as_tensor(new)).numpy(), np.zeros(3), np.zeros(3))
-    assert pooled.n_reused == 2 and pooled.theta.shape == (5, 1)
+    new = np.linspace(-1.0, 1.0, 10)[:, None]
+    new_log_p = distribution.log_prob(th.as_tensor(new)).numpy()
+
+    def pooled_with(ratios):
+        buffer = ReuseBuffer(1, len(ratios), 1)
+        old = np.linspace(-0.5, 0.5, len(ratios))[:, None]
+        log_p = distribution.log_prob(th.as_tensor(old)).numpy()
+        buffer.add(old, log_p - np.log(ratios), np.zeros(len(ratios)), np.zeros(len(ratios)))
+        return buffer.pool(distribution, new, new_log_p, np.zeros(10), np.zeros(10))
+
+    # Usable weights (importance ESS 6 of 10): the sample with ratio 1e-5 is dropped, the others kept as they are.
+    ratios = np.array([1.0] * 8 + [1e-5, 4.0])
+    pooled = pooled_with(ratios)
+    assert importance_ess(np.log(ratios)) >= MIN_REUSE_ESS_FRACTION * 10
+    assert pooled.n_reused == 9 and pooled.theta.shape == (19, 1)
+    np.testing.assert_allclose(pooled.log_ratio, np.concatenate([np.zeros(18), [np.log(4.0)]]), atol=1e-9)
+    # Degenerate weights (one sample carries nearly all): the whole iteration is left out.
+    assert pooled_with(np.array([1.0] * 9 + [1e3])).n_reused == 0
+    # Truncation at sqrt(N) times the mean ratio.
     raw = np.array([0.0, 0.0, 0.0, np.log(1e6), 0.0])
-    cap = np.log(np.mean(np.exp(raw)) * np.sqrt(5))
-    np.testing.assert_allclose(pooled.log_ratio, np.minimum(raw, cap), rtol=1e-9)
-    assert pooled.log_ratio[3] < np.log(1e6)
+    np.testing.assert_allclose(truncate_log_ratios(raw), np.minimum(raw, np.log(np.mean(np.exp(raw)) * np.sqrt(5))))
+    assert truncate_log_ratios(raw)[3] < np.log(1e6)
     np.testing.assert_array_equal(truncate_log_ratios(np.zeros(4)), np.zeros(4))
+    assert importance_ess(np.zeros(7)) == pytest.approx(7.0) and importance_ess(np.array([0.0, -800.0])) == 1.0
+
+
+def test_high_dimensional_reuse_drops_out():
+    """The paper's 1841-weight network: successive distributions are too far apart, so the update goes without reuse."""
+    paper_net = dict(population_size=4, n_eval_episodes=4, seed=0)
+    plain = VBPPE("MlpPolicy", make_vec_pendulum(16, seed=0), **paper_net)
+    reusing = VBPPE("MlpPolicy", make_vec_pendulum(16, seed=0), reuse_iterations=2, **paper_net)
+    plain.learn(4 * 16 * 200, log_interval=None)
+    reusing.learn(4 * 16 * 200, log_interval=None)
+    assert reusing._last_n_reused == 0
+    for key, value in plain.search_distribution.state_dict().items():
+        assert th.equal(value, reusing.search_distribution.state_dict()[key])
 
 
 def test_ring_keeps_the_last_iterations_newest_first():
@@ -123,11 +146,13 @@ def test_ring_keeps_the_last_iterations_newest_first():
 
 
 def make(algo=VBPPE, reuse=2, seed=0):
-    env = make_vec_pendulum(16, seed=0)
-    return algo("MlpPolicy", env, population_size=4, n_eval_episodes=4, seed=seed, reuse_iterations=reuse)
+    """The linear policy (4 weights): successive distributions stay close enough for reuse to engage."""
+    env = make_vec_pendulum(64, seed=0)
+    kwargs = dict(population_size=16, n_eval_episodes=4, seed=seed, reuse_iterations=reuse)
+    return algo("LinearPolicy", env, **kwargs)
 
 
-ITERATION = 4 * 4 * 200
+ITERATION = 16 * 4 * 200
 
 
 @pytest.mark.parametrize("algo", [VBPPE, EPHERW])
@@ -140,7 +165,7 @@ def test_first_iteration_is_the_papers_then_reuse_starts(algo):
     assert reusing._last_n_reused == 0
     plain.learn(ITERATION, log_interval=None, reset_num_timesteps=False)
     reusing.learn(ITERATION, log_interval=None, reset_num_timesteps=False)
-    assert reusing._last_n_reused > 0 and reusing._last_solution.weights.shape[0] == 4 + reusing._last_n_reused
+    assert reusing._last_n_reused > 0 and reusing._last_solution.weights.shape[0] == 16 + reusing._last_n_reused
     assert not th.equal(plain.search_distribution.loc, reusing.search_distribution.loc)
 
 
@@ -150,7 +175,7 @@ def test_save_load_resume_is_exact(tmp_path):
     first = make()
     first.learn(3 * ITERATION, log_interval=None)
     first.save(tmp_path / "model")
-    loaded = VBPPE.load(tmp_path / "model", env=make_vec_pendulum(16, seed=0))
+    loaded = VBPPE.load(tmp_path / "model", env=make_vec_pendulum(64, seed=0))
     assert loaded.reuse_iterations == 2 and loaded.reuse_buffer is not None
     for key, value in first.reuse_buffer.state_dict().items():
         assert th.equal(value, loaded.reuse_buffer.state_dict()[key])

@@ -377,6 +377,11 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             )
             samples = pooled.theta
             self._last_n_reused = pooled.n_reused
+            if pooled.n_reused and solution.status == "ess_at_zero":
+                # The reused samples' weights break the ESS bound even at c1 = 0: this update goes without them.
+                solution = solve_temperature(r_tilde, v_tilde, log_prob, self.alpha_, self.kl_bound, self.ess_bound)
+                samples = theta.numpy()
+                self._last_n_reused = 0
             self.reuse_buffer.add(theta.numpy(), log_prob, r_tilde, v_tilde)
         # Line 13: update p(theta) with w = J * w_tilde (eq. 6), then draw the acting ensemble.
         self.search_distribution.update(samples, self.population_size * solution.weights)

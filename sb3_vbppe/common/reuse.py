@@ -5,14 +5,21 @@ Each iteration's candidates ``theta_j``, their reward estimates ``(r_j, v_j)`` (
 does not depend on the iteration it was drawn in) and ``log q_j(theta_j)`` under the distribution ``q_j`` they were
 drawn from are kept for ``L`` iterations. The next iterations weight them together with their own candidates, with
 the paper's ``H^(theta) = H(theta) + log p(theta) - log q(theta)``, i.e. an importance log-ratio
-``rho_j = log p(theta_j) - log q_j(theta_j)`` under the *current* distribution ``p``. Two guards against degenerate
-importance weights, both standard:
+``rho_j = log p(theta_j) - log q_j(theta_j)`` under the *current* distribution ``p``. Guards against degenerate
+importance weights, all standard:
 
+* an old iteration is reused only while its own importance weights are usable: their effective sample size (Kish's,
+  ``(sum exp rho)**2 / sum exp(2 rho)`` over that iteration's samples) must be at least :data:`MIN_REUSE_ESS_FRACTION`
+  of its ``J`` samples. In high dimension successive distributions are tens of nats apart (the paper's 1841-weight
+  Pendulum network: log-ratios spread over hundreds of nats, ``benchmarks/results/sample_efficiency.md``) and this
+  check drops them; with few weights they pass;
 * samples whose ratio ``p / q`` has fallen below :data:`MIN_RATIO` are dropped (the current distribution has left
   them; they would only carry rounding noise);
 * ratios above ``sqrt(N)`` times their mean are truncated to it (truncated importance sampling, Ionides 2008,
-  J. Comput. Graph. Stat. 17(2)), so no single old sample can take over the weights; the ESS bound then still
-  counts effective samples of the truncated weights.
+  J. Comput. Graph. Stat. 17(2)), so no single old sample can take over the weights;
+* and the caller re-solves without reuse when the pooled weights break the ESS bound already at ``c1 = 0``
+  (:meth:`ParameterExplorationAlgorithm._iterate <sb3_vbppe.common.base.ParameterExplorationAlgorithm>`), so reuse
+  never makes an update rest on fewer effective samples than the paper's algorithm would.
 
 The buffer is an ``nn.Module`` whose state lives in buffers, so it is saved, loaded and rolled back with the model.
 """
@@ -30,6 +37,17 @@ from sb3_vbppe.common.distributions import SearchDistribution
 
 #: Reused samples with ``p(theta) / q(theta)`` below this are dropped.
 MIN_RATIO = 1e-3
+#: An old iteration is reused only if the effective sample size of its importance weights is at least this fraction
+#: of its samples (half: below it, a few of them would carry most of the weight).
+MIN_REUSE_ESS_FRACTION = 0.5
+
+
+def importance_ess(log_ratio: np.ndarray) -> float:
+    """Kish's effective sample size of the importance weights ``exp(log_ratio)``."""
+    if log_ratio.size == 0:
+        return 0.0
+    weights = np.exp(log_ratio - log_ratio.max())
+    return float(weights.sum() ** 2 / np.sum(weights * weights))
 
 
 @dataclass(frozen=True)
@@ -118,7 +136,12 @@ class ReuseBuffer(nn.Module):
         old_theta = self.theta[slots].reshape(-1, self.theta.shape[-1])
         old_log_p = distribution.log_prob(old_theta).numpy()
         old_rho = old_log_p - self.log_q[slots].reshape(-1).numpy()
-        keep = old_rho >= math.log(MIN_RATIO)
+        population = self.theta.shape[1]
+        usable = np.repeat(
+            [importance_ess(rho) >= MIN_REUSE_ESS_FRACTION * population for rho in old_rho.reshape(len(slots), population)],
+            population,
+        )
+        keep = usable & (old_rho >= math.log(MIN_RATIO))
         rho = truncate_log_ratios(np.concatenate([np.zeros(theta.shape[0]), old_rho[keep]]))
         return PooledSamples(
             theta=np.concatenate([theta, old_theta.numpy()[keep]]),
