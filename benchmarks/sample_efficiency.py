@@ -164,7 +164,8 @@ def _median_iqr(values: list[float], scale: float = 1.0, fmt: str = "{:.2f}", no
     finite = np.array([v for v in values if np.isfinite(v)])
     if finite.size == 0:
         return none
-    q1, q2, q3 = np.percentile(np.array(values) / scale, [25, 50, 75])
+    with np.errstate(invalid="ignore"):  # quartiles between a finite value and "never" (inf) are inf
+        q1, q2, q3 = np.percentile(np.array(values) / scale, [25, 50, 75])
 
     def show(x: float) -> str:
         return fmt.format(x) if np.isfinite(x) else "never"

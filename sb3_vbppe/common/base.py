@@ -43,7 +43,7 @@ from torch import nn
 from sb3_vbppe.common.distributions import SearchDistribution
 from sb3_vbppe.common.evaluation import Evaluator, InProcessEvaluator
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy, check_spaces
-from sb3_vbppe.common.reuse import ReuseBuffer
+from sb3_vbppe.common.reuse import ReuseBuffer, weigh_samples
 from sb3_vbppe.common.temperature import TemperatureSolution, solve_temperature
 from sb3_vbppe.common.validation import check_int, check_real
 
@@ -364,27 +364,20 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
 
         # Line 8: mean-reward posterior per candidate (eqs. 7, 8).
         r_tilde, v_tilde = self._reward_estimate(result.returns)
-        if self.reuse_buffer is None:
-            # Lines 10-12: c2, beta, c1 and the weights (eqs. 10-14).
-            solution = solve_temperature(r_tilde, v_tilde, log_prob, self.alpha_, self.kl_bound, self.ess_bound)
-            samples = theta.numpy()
-            self._last_n_reused = 0
-        else:
-            # The same, over this iteration's and the reused samples, with H^ = H + log p - log q (section V.A).
-            pooled = self.reuse_buffer.pool(self.search_distribution, theta.numpy(), log_prob, r_tilde, v_tilde)
-            solution = solve_temperature(
-                pooled.r_tilde, pooled.v_tilde, pooled.log_prob, self.alpha_, self.kl_bound, self.ess_bound, pooled.log_ratio
-            )
-            samples = pooled.theta
-            self._last_n_reused = pooled.n_reused
-            if pooled.n_reused and solution.status == "ess_at_zero":
-                # The reused samples' weights break the ESS bound even at c1 = 0: this update goes without them.
-                solution = solve_temperature(r_tilde, v_tilde, log_prob, self.alpha_, self.kl_bound, self.ess_bound)
-                samples = theta.numpy()
-                self._last_n_reused = 0
-            self.reuse_buffer.add(theta.numpy(), log_prob, r_tilde, v_tilde)
+        # Lines 10-12: c2, beta, c1 and the weights (eqs. 10-14), with any reused samples (section V.A).
+        weighted = weigh_samples(
+            self.reuse_buffer,
+            self.search_distribution,
+            theta.numpy(),
+            log_prob,
+            r_tilde,
+            v_tilde,
+            lambda r, v, logp, rho: solve_temperature(r, v, logp, self.alpha_, self.kl_bound, self.ess_bound, rho),
+        )
+        solution = weighted.solution
+        self._last_n_reused = weighted.n_reused
         # Line 13: update p(theta) with w = J * w_tilde (eq. 6), then draw the acting ensemble.
-        self.search_distribution.update(samples, self.population_size * solution.weights)
+        self.search_distribution.update(weighted.theta, self.population_size * solution.weights)
         self._draw_acting_ensemble(generator)
         # After the iteration, not during it: all its candidates saw the same normalisation.
         if self.policy.obs_normalizer is not None and result.obs_moments is not None:

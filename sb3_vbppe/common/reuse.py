@@ -17,9 +17,8 @@ importance weights, all standard:
   them; they would only carry rounding noise);
 * ratios above ``sqrt(N)`` times their mean are truncated to it (truncated importance sampling, Ionides 2008,
   J. Comput. Graph. Stat. 17(2)), so no single old sample can take over the weights;
-* and the caller re-solves without reuse when the pooled weights break the ESS bound already at ``c1 = 0``
-  (:meth:`ParameterExplorationAlgorithm._iterate <sb3_vbppe.common.base.ParameterExplorationAlgorithm>`), so reuse
-  never makes an update rest on fewer effective samples than the paper's algorithm would.
+* and :func:`weigh_samples` solves again without reuse when the pooled weights break the ESS bound already at
+  ``c1 = 0``, so reuse never makes an update rest on fewer effective samples than the paper's algorithm would.
 
 The buffer is an ``nn.Module`` whose state lives in buffers, so it is saved, loaded and rolled back with the model.
 """
@@ -27,6 +26,7 @@ The buffer is an ``nn.Module`` whose state lives in buffers, so it is saved, loa
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +34,7 @@ import torch as th
 from torch import nn
 
 from sb3_vbppe.common.distributions import SearchDistribution
+from sb3_vbppe.common.temperature import TemperatureSolution
 
 #: Reused samples with ``p(theta) / q(theta)`` below this are dropped.
 MIN_RATIO = 1e-3
@@ -151,3 +152,43 @@ class ReuseBuffer(nn.Module):
             log_ratio=rho,
             n_reused=int(keep.sum()),
         )
+
+
+@dataclass(frozen=True)
+class WeightedSamples:
+    """What an update uses: the samples and their temperature solution (``weights`` align with ``theta``)."""
+
+    theta: np.ndarray
+    solution: TemperatureSolution
+    n_reused: int
+
+
+#: ``solve(r_tilde, v_tilde, log_prob, log_ratio) -> TemperatureSolution`` (``log_ratio`` ``None``: no reuse)
+Solve = Callable[[np.ndarray, np.ndarray, np.ndarray, "np.ndarray | None"], TemperatureSolution]
+
+
+def weigh_samples(
+    buffer: ReuseBuffer | None,
+    distribution: SearchDistribution,
+    theta: np.ndarray,
+    log_prob: np.ndarray,
+    r_tilde: np.ndarray,
+    v_tilde: np.ndarray,
+    solve: Solve,
+) -> WeightedSamples:
+    """
+    Weight this iteration's candidates (Algorithm 1, lines 10-12), together with the reused ones when there is a
+    buffer; then keep this iteration's candidates in the buffer for the next iterations.
+
+    Without a buffer this is exactly ``solve(r_tilde, v_tilde, log_prob, None)`` on the current candidates. With one,
+    if the pooled weights break the ESS bound already at ``c1 = 0``, the update goes without the reused samples.
+    """
+    if buffer is None:
+        return WeightedSamples(theta, solve(r_tilde, v_tilde, log_prob, None), 0)
+    pooled = buffer.pool(distribution, theta, log_prob, r_tilde, v_tilde)
+    solution = solve(pooled.r_tilde, pooled.v_tilde, pooled.log_prob, pooled.log_ratio)
+    weighted = WeightedSamples(pooled.theta, solution, pooled.n_reused)
+    if pooled.n_reused and solution.status == "ess_at_zero":
+        weighted = WeightedSamples(theta, solve(r_tilde, v_tilde, log_prob, None), 0)
+    buffer.add(theta, log_prob, r_tilde, v_tilde)
+    return weighted
