@@ -66,7 +66,11 @@ class ObservationNormalizer(nn.Module):
 
     def shift_and_scale(self) -> tuple[np.ndarray, np.ndarray]:
         """The float32 ``mean`` and ``sqrt(var + EPSILON)`` the network's inputs are normalised with."""
-        return self.mean.numpy().astype(np.float32), np.sqrt(self.var.numpy() + EPSILON).astype(np.float32)
+        return self.mean_array().astype(np.float32), np.sqrt(_to_numpy(self.var) + EPSILON).astype(np.float32)
+
+    def mean_array(self) -> np.ndarray:
+        """The running mean as a float64 numpy array (wherever the policy's buffers live)."""
+        return _to_numpy(self.mean)
 
     def normalize(self, features: np.ndarray) -> np.ndarray:
         """Normalised float32 features ``(n, obs_dim)`` (a new array)."""
@@ -84,15 +88,19 @@ class ObservationNormalizer(nn.Module):
         """Merge an iteration's moments into the running statistics (parallel update; exact for count 0)."""
         if moments.count <= 0:
             return
-        count_a, mean_a = float(self.count), self.mean.numpy()
-        m2_a = self.var.numpy() * count_a
+        count_a, mean_a = float(self.count), self.mean_array()
+        m2_a = _to_numpy(self.var) * count_a
         count = count_a + moments.count
         delta = moments.mean - mean_a
         mean = mean_a + delta * (moments.count / count)
         m2 = m2_a + moments.m2 + delta**2 * (count_a * moments.count / count)
         self.count.fill_(count)
-        self.mean.copy_(th.as_tensor(mean))
+        self.mean.copy_(th.as_tensor(mean))  # copy_ moves to the buffers' device
         self.var.copy_(th.as_tensor(m2 / count))
+
+
+def _to_numpy(tensor: th.Tensor) -> np.ndarray:
+    return tensor.detach().cpu().numpy()
 
 
 class JobMoments:
@@ -142,7 +150,7 @@ class RolloutInputs:
     def __init__(self, policy: ParameterPolicyLike, n_jobs: int) -> None:
         self.obs_to_array = policy.obs_to_array
         normalizer = policy.obs_normalizer
-        self.moments = None if normalizer is None else JobMoments(n_jobs, normalizer.mean.numpy())
+        self.moments = None if normalizer is None else JobMoments(n_jobs, normalizer.mean_array())
         self._normalizer = normalizer
 
     def __call__(self, observations: np.ndarray, jobs: np.ndarray) -> np.ndarray:

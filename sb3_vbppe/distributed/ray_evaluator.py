@@ -228,7 +228,9 @@ class RayEvaluator(Evaluator):
         lengths = np.zeros((n_candidates, n_episodes), dtype=np.int64)
         pending: dict[Any, tuple[np.ndarray, int]] = {}
         normalizer = policy.obs_normalizer
-        normalizer_state = None if normalizer is None else {k: v.clone() for k, v in normalizer.state_dict().items()}
+        normalizer_state = (
+            None if normalizer is None else {k: v.detach().cpu().clone() for k, v in normalizer.state_dict().items()}
+        )
         job_counts, job_sums, job_squares = self._moment_arrays(n_jobs, policy.obs_dim)
 
         def submit(worker: int) -> None:
@@ -287,7 +289,7 @@ class RayEvaluator(Evaluator):
         )
         moments = None
         if normalizer is not None:
-            moments = moments_from_sums(job_counts, job_sums, job_squares, normalizer.mean.numpy())
+            moments = moments_from_sums(job_counts, job_sums, job_squares, normalizer.mean_array())
         return PopulationResult(returns=returns, lengths=lengths, obs_moments=moments)
 
     @staticmethod
