@@ -160,7 +160,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             warnings.warn(
                 "reuse_iterations with normalize_observations: a reused candidate's returns were measured under the "
                 "observation statistics of its own iteration, so its score is stale once they move "
-                "(docs/algorithm.md, section 10)",
+                "(the algorithm notes, section 10: reuse with observation normalisation)",
                 stacklevel=2,
             )
         if seed is not None:
