@@ -128,3 +128,21 @@ def test_evaluate_pendulum_ensemble_and_mean_parameters():
         np.testing.assert_allclose(model.predict(obs)[0], expected, rtol=1e-5, atol=1e-6)
     assert model.policy.ensemble_size == 3
     assert not np.array_equal(returns, mean_returns)
+
+
+def test_vectorised_seeding_is_numpys_bit_for_bit():
+    """seeded_uniform equals np.random.default_rng(seed).uniform(low, high), for edge and random seeds."""
+    from sb3_vbppe.envs.pendulum import INIT_HIGH
+    from sb3_vbppe.envs.seeding import seeded_uniform
+
+    seeds = np.concatenate(
+        [np.arange(40), [2**31 - 1, 2**32 - 1, 12345678], np.random.default_rng(0).integers(0, 2**31, 3000)]
+    )
+    for low, high in ((-INIT_HIGH, INIT_HIGH), (np.array([0.0, -5.0, 1e-3]), np.array([1.0, 5.0, 1e6]))):
+        expected = np.stack([np.random.default_rng(int(seed)).uniform(low, high) for seed in seeds])
+        np.testing.assert_array_equal(seeded_uniform(seeds, low, high), expected)
+    assert seeded_uniform(np.array([], dtype=np.int64), -INIT_HIGH, INIT_HIGH).shape == (0, 2)
+    with pytest.raises(ValueError, match="seeds"):
+        seeded_uniform(np.array([-1]), -INIT_HIGH, INIT_HIGH)
+    with pytest.raises(ValueError, match="seeds"):
+        seeded_uniform(np.array([2**32]), -INIT_HIGH, INIT_HIGH)

@@ -23,6 +23,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from sb3_vbppe.common.validation import check_int
+from sb3_vbppe.envs.seeding import seeded_uniform
 
 #: Physical constants of gymnasium's PendulumEnv (g is its default).
 MAX_SPEED = 8.0
@@ -126,12 +127,13 @@ class VecPendulum(VecEnv):
         """
         Start new episodes in envs ``indices``, env ``indices[i]`` from the initial state that gymnasium's
         ``gym.make("Pendulum-v1").reset(seed=seeds[i])`` draws (``np.random.default_rng(seed)``, then one uniform
-        pair); the other envs are untouched.
+        pair, computed for all seeds at once by :func:`~sb3_vbppe.envs.seeding.seeded_uniform`); the other envs are
+        untouched. Seeds must lie in ``[0, 2**32)``.
 
         :return: the observations of those envs, ``(len(indices), 3)``
         """
-        states = np.array([np.random.default_rng(int(seed)).uniform(low=-INIT_HIGH, high=INIT_HIGH) for seed in seeds])
-        return self._set_states(np.asarray(indices), states.reshape(-1, 2))
+        states = seeded_uniform(np.asarray(seeds, dtype=np.int64), -INIT_HIGH, INIT_HIGH)  # all seeds in one pass
+        return self._set_states(np.asarray(indices), states)
 
     def reset(self) -> VecEnvObs:
         obs = self._reset_envs(np.arange(self.num_envs))
