@@ -192,7 +192,7 @@ def test_samplers_give_valid_constructor_kwargs(algo, n_envs):
         kwargs = SAMPLERS[algo](trial, 1, n_envs, {})
         assert kwargs["population_size"] * kwargs["n_eval_episodes"] >= n_envs
         assert CONVERTERS[algo](trial.params) == kwargs
-        model = ZOO_ALGOS[algo]("MlpPolicy", env, **kwargs)
+        model = ZOO_ALGOS[algo](env=env, **kwargs)
         assert model.policy_kwargs["activation_fn"] is ACTIVATION_FN
         study.tell(trial, 0.0)
     assert set(study.trials[0].params) == {
@@ -236,7 +236,8 @@ def test_samplers_corners_construct(algo):
             params["min_std"] = samplers.MIN_STD_RANGE[end]
         kwargs = SAMPLERS[algo](optuna.trial.FixedTrial(params), 1, 16, {})
         assert kwargs["policy_kwargs"]["net_arch"] == NET_ARCHS[net_arch]
-        model = ZOO_ALGOS[algo]("MlpPolicy", env, **kwargs)
+        assert kwargs["policy"] == ("LinearPolicy" if net_arch == "linear" else "MlpPolicy")
+        model = ZOO_ALGOS[algo](env=env, **kwargs)
         assert (model.policy.obs_normalizer is not None) == bool(end)
 
 

@@ -325,7 +325,7 @@ class LinearPolicy(ParameterPolicy):
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, **kwargs: Any) -> None:
         net_arch = kwargs.pop("net_arch", None)
-        if net_arch:
+        if net_arch:  # None and [] are both the linear network
             raise ValueError(f"LinearPolicy has no hidden layers; got net_arch={net_arch!r} (use MlpPolicy)")
         super().__init__(observation_space, action_space, net_arch=[], **kwargs)
 

@@ -93,14 +93,17 @@ ACTIVATION_FN: type[nn.Module] = nn.Tanh
 def convert_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     """
     Turn a trial's raw parameters into constructor kwargs: ``net_arch`` (a name of :data:`NET_ARCHS`) becomes
-    ``policy_kwargs`` with :data:`ACTIVATION_FN`; the other parameters are constructor arguments already.
+    ``policy_kwargs`` with :data:`ACTIVATION_FN` and the ``policy`` (``"LinearPolicy"`` for ``"linear"``, else
+    ``"MlpPolicy"``); the other parameters are constructor arguments already.
 
     :param sampled_params: the raw parameters (``trial.params``)
     :return: keyword arguments of :class:`~sb3_vbppe.VBPPE` or :class:`~sb3_vbppe.EPHERW`
     """
     params = dict(sampled_params)
-    net_arch = NET_ARCHS[params.pop("net_arch")]
-    params["policy_kwargs"] = {"net_arch": list(net_arch), "activation_fn": ACTIVATION_FN}
+    name = params.pop("net_arch")
+    # The sampled network decides the policy too (it overrides the hyperparameter file's `policy`).
+    params["policy"] = "LinearPolicy" if name == "linear" else "MlpPolicy"
+    params["policy_kwargs"] = {"net_arch": list(NET_ARCHS[name]), "activation_fn": ACTIVATION_FN}
     return params
 
 
