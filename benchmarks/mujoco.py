@@ -344,7 +344,39 @@ def main() -> None:
     text = report(out, 3 if args.smoke else 100)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(text + "\n")
+    (out.parent / f"{out.name}.md").write_text(summary_page(out, text))
     print(text)
+
+
+def summary_page(out: Path, table: str) -> str:
+    """The results page beside the folder (``results/mujoco.md``): how the runs were made, how many finished, the table."""
+    import platform
+
+    runs = load_runs(out)
+    finished = sum(len(seeds) for seeds in runs.values())
+    seconds = sum(float(d["wall_seconds"][-1]) for seeds in runs.values() for d in seeds)
+    expected = len(ALGOS) * len(TASKS) * SEEDS
+    return "\n".join(
+        [
+            "# MuJoCo locomotion: VBPPE and EPHE-RW against ARS (issue 11)",
+            "",
+            "Command: `python -m benchmarks.mujoco --workers 2` (resumable: a rerun skips finished runs), then "
+            "`python -m benchmarks.mujoco --report-only` for this page.",
+            f"Machine: {platform.platform()}, {platform.machine()}, Python {platform.python_version()}; "
+            f"page written {time.strftime('%Y-%m-%d %H:%M')}.",
+            f"Finished runs: **{finished} of {expected}** (algorithms x tasks x seeds), {seconds / 3600:.1f} h of "
+            "single-process time in all (each run's own wall time, two at a time on 2 cores).",
+            "Protocol and hyperparameters: the docstring of `benchmarks/mujoco.py`; our entries are hand-set, not tuned "
+            "(`results/tuning/` has a first study). Evaluation: 10 fresh deterministic episodes, 20 times per run; "
+            "the table uses each run's last evaluation.",
+            "",
+            table,
+            "",
+            f"![performance profile]({out.name}/performance_profile.png)",
+            f"![IQM return against env steps]({out.name}/sample_efficiency.png)",
+            "",
+        ]
+    )
 
 
 if __name__ == "__main__":
