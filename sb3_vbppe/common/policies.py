@@ -28,17 +28,12 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
-from sb3_vbppe.common.batched import BatchedNetwork
+from sb3_vbppe.common.batched import NUMPY_ACTIVATIONS, BatchedNetwork
 from sb3_vbppe.common.obs_norm import ObservationNormalizer
 from sb3_vbppe.common.validation import check_int
 
 #: The paper's network (section IV): two hidden layers of 40 units with tanh.
 DEFAULT_NET_ARCH = (40, 40)
-#: Activations computed in place by numpy on CPU tensors: ``function(array, out)``.
-_NUMPY_ACTIVATIONS: dict[type[nn.Module], Any] = {
-    nn.Tanh: lambda array, out: np.tanh(array, out=out),
-    nn.ReLU: lambda array, out: np.maximum(array, 0.0, out=out),
-}
 #: Default number of sampled parameter vectors averaged when acting (the Monte Carlo size of ``u*``).
 DEFAULT_ENSEMBLE_SIZE = 32
 
@@ -189,10 +184,10 @@ class ParameterPolicy(BasePolicy):
         Apply the activation; in place through numpy for CPU tensors outside autograd when numpy has the function
         (numpy's float32 tanh is several times faster than torch's on the CPU builds measured here).
         """
-        numpy_fn = _NUMPY_ACTIVATIONS.get(activation_fn)
+        numpy_fn = NUMPY_ACTIVATIONS.get(activation_fn)
         if numpy_fn is not None and hidden.device.type == "cpu" and not hidden.requires_grad:
             array = hidden.numpy()
-            numpy_fn(array, array)
+            numpy_fn(array)
             return hidden
         # Only the hidden activation and the output squash (tanh) come here.
         return self.activation(hidden) if activation_fn is self.activation_fn else th.tanh(hidden)
