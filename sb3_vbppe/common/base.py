@@ -40,7 +40,7 @@ from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
-from sb3_vbppe.common.distributions import SearchDistribution
+from sb3_vbppe.common.distributions import DeferredSample, SearchDistribution
 from sb3_vbppe.common.evaluation import Evaluator, InProcessEvaluator
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy, check_spaces
 from sb3_vbppe.common.reuse import ReuseBuffer, weigh_samples
@@ -51,6 +51,8 @@ SelfParameterExplorationAlgorithm = TypeVar("SelfParameterExplorationAlgorithm",
 
 #: Env seeds drawn from the algorithm's generator lie in ``[0, ENV_SEED_HIGH)`` (VecEnvs add the env index).
 ENV_SEED_HIGH = 2**31 - 2**20
+#: Seeds of the acting ensembles' draws lie in ``[0, ENSEMBLE_SEED_HIGH)``.
+ENSEMBLE_SEED_HIGH = 2**62
 
 
 class GeneratorState(nn.Module):
@@ -309,14 +311,20 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     # --- one iteration ----------------------------------------------------------------------------------------------
 
     def _draw_acting_ensemble(self, generator: th.Generator) -> None:
-        """Store the distribution's location and ``ensemble_size`` fresh draws from it in the policy."""
-        ensemble = self.search_distribution.sample(self.ensemble_size, generator)
-        self.policy.set_acting_params(self.search_distribution.mean.float(), ensemble.float())
+        """
+        Store the distribution's location and a new acting ensemble in the policy. The ensemble is ``ensemble_size``
+        draws from the current distribution with a generator seeded by one draw from ``generator``, deferred until
+        something acts (:class:`~sb3_vbppe.common.distributions.DeferredSample`): the training stream advances by one
+        number whether or not the ensemble is ever used.
+        """
+        seed = int(th.randint(0, ENSEMBLE_SEED_HIGH, (1,), generator=generator))
+        ensemble = DeferredSample(self.search_distribution, self.ensemble_size, seed)
+        self.policy.set_acting_params(self.search_distribution.mean.float(), ensemble)
 
     def _snapshot(self) -> dict[str, Any]:
         return dict(
             distribution={k: v.clone() for k, v in self.search_distribution.state_dict().items()},
-            policy={k: v.clone() for k, v in self.policy.state_dict().items()},
+            policy=self.policy.snapshot(),
             reuse=None if self.reuse_buffer is None else {k: v.clone() for k, v in self.reuse_buffer.state_dict().items()},
             n_updates=self._n_updates,
             last=(self._last_solution, self._last_reward_estimate, self._last_returns),
@@ -324,7 +332,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
 
     def _restore(self, snapshot: dict[str, Any]) -> None:
         self.search_distribution.load_state_dict(snapshot["distribution"])
-        self.policy.load_state_dict(snapshot["policy"])
+        self.policy.restore(snapshot["policy"])
         if self.reuse_buffer is not None:
             self.reuse_buffer.load_state_dict(snapshot["reuse"])
         self.rng.rollback()  # num_timesteps is not rolled back: the steps were taken
@@ -410,7 +418,10 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         continues exactly as it would have; ``ensemble_size=0`` acts with the mean parameters.
         """
         self.ensemble_size = check_int("ensemble_size", ensemble_size, low=0)
+        normalizer = self.policy.obs_normalizer
         self._make_policy()
+        if normalizer is not None and self.policy.obs_normalizer is not None:  # keep the observation statistics
+            self.policy.obs_normalizer.load_state_dict(normalizer.state_dict())
         side = th.Generator()
         side.set_state(self.rng.generator.get_state())
         self._draw_acting_ensemble(th.Generator().manual_seed(int(th.randint(0, 2**62, (1,), generator=side))))

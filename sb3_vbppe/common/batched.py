@@ -3,7 +3,9 @@ The rollouts' forward: the policy network for a table of ``G`` parameter vectors
 
 :class:`BatchedNetwork` unpacks a ``(G, D)`` parameter table once into per-layer contiguous ``(G, in, out)`` weights
 and ``(G, 1, out)`` biases, and evaluates ``(G, N, in)`` inputs with ``np.matmul`` into preallocated buffers, in place
-(bias add, activation). It is the same network as :meth:`ParameterPolicy.forward_batched
+(bias add, activation). For small batches the biases are also kept broadcast to the full ``(G, N, out)`` output shape:
+adding two contiguous arrays of one shape takes less than half the time of numpy's broadcasting add over the middle
+axis, with the same values. It is the same network as :meth:`ParameterPolicy.forward_batched
 <sb3_vbppe.common.policies.ParameterPolicy.forward_batched>` (the torch forward used by ``predict``) up to float32
 rounding: numpy's products sum in another order than torch's ``baddbmm`` on transposed views. It exists for speed: per
 step of 676 pendulums it takes about 60 µs where the torch forward took about 80 µs (``benchmarks/throughput.py``).
@@ -24,6 +26,10 @@ from torch import nn
 
 if TYPE_CHECKING:
     from sb3_vbppe.common.policies import ParameterPolicy
+
+#: Largest output buffer (elements) for which a layer's bias is kept broadcast to the full output shape; above it the
+#: broadcasting add is used (same values, less memory).
+MAX_BROADCAST_BIAS = 1 << 20
 
 #: Activations numpy computes in place: ``function(array)`` overwrites ``array``.
 NUMPY_ACTIVATIONS: dict[type[nn.Module], Callable[[np.ndarray], object]] = {
@@ -62,13 +68,14 @@ class BatchedNetwork:
         for n_in, n_out in self.layer_sizes:
             self.weights.append(np.empty((n_rows, n_in, n_out), dtype=np.float32))
             self.biases.append(np.empty((n_rows, 1, n_out), dtype=np.float32))
+        #: per batch size ``N``: the layers' output buffers and the biases to add (full-shape or ``(G, 1, out)``)
+        self._buffers: dict[int, tuple[list[np.ndarray], list[np.ndarray]]] = {}
         self.set_rows(np.arange(n_rows), params)
         last = len(self.layer_sizes) - 1
         hidden = _in_place(policy.activation_fn)
         squash = NUMPY_ACTIVATIONS[nn.Tanh] if policy.squash_output else None
         #: the in-place function after each layer (``None``: none, the logits of a ``Discrete`` policy)
         self.activations = [hidden if i < last else squash for i in range(len(self.layer_sizes))]
-        self._buffers: dict[int, list[np.ndarray]] = {}
 
     @property
     def n_rows(self) -> int:
@@ -87,6 +94,19 @@ class BatchedNetwork:
             offset += n_out * n_in
             bias[rows] = table[:, offset : offset + n_out].reshape(-1, 1, n_out)
             offset += n_out
+        for _, biases in self._buffers.values():  # keep the broadcast biases in step
+            for full, bias in zip(biases, self.biases, strict=True):
+                if full is not bias:
+                    full[rows] = bias[rows]
+
+    def _make_buffers(self, n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Output buffers ``(G, n, out)`` per layer, and each layer's bias broadcast to that shape where it is small."""
+        buffers = [np.empty((self.n_rows, n, n_out), dtype=np.float32) for _, n_out in self.layer_sizes]
+        biases = [
+            np.ascontiguousarray(np.broadcast_to(bias, out.shape)) if n > 1 and out.size <= MAX_BROADCAST_BIAS else bias
+            for bias, out in zip(self.biases, buffers, strict=True)
+        ]
+        return buffers, biases
 
     def __call__(self, inputs: np.ndarray) -> np.ndarray:
         """
@@ -94,14 +114,14 @@ class BatchedNetwork:
         for ``Box``, logits for ``Discrete``. The result is a buffer of this object, overwritten by the next call.
         """
         n = inputs.shape[1]
-        buffers = self._buffers.get(n)
-        if buffers is None:
-            buffers = [np.empty((self.n_rows, n, n_out), dtype=np.float32) for _, n_out in self.layer_sizes]
-            self._buffers[n] = buffers
+        cached = self._buffers.get(n)
+        if cached is None:
+            cached = self._buffers[n] = self._make_buffers(n)
+        buffers, biases = cached
         hidden = inputs
-        for weight, bias, activation, out in zip(self.weights, self.biases, self.activations, buffers, strict=True):
+        for weight, bias, activation, out in zip(self.weights, biases, self.activations, buffers, strict=True):
             np.matmul(hidden, weight, out=out)
-            out += bias
+            np.add(out, bias, out=out)
             if activation is not None:
                 activation(out)
             hidden = out

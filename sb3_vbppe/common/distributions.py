@@ -149,6 +149,10 @@ class SearchDistribution(nn.Module, ABC):
                 setattr(self, buffer_name, value)
 
     @abstractmethod
+    def clone(self) -> SearchDistribution:
+        """A new distribution of this class with a copy of this one's state."""
+
+    @abstractmethod
     def sample(self, n: int, generator: th.Generator | None = None) -> th.Tensor:
         """Draw ``n`` parameter vectors, float64 of shape ``(n, D)``."""
 
@@ -163,6 +167,27 @@ class SearchDistribution(nn.Module, ABC):
     @abstractmethod
     def update(self, samples: np.ndarray, weights: np.ndarray) -> None:
         """Replace the state by the update from weighted samples ``(J, D)`` with weights ``(J,)``."""
+
+
+class DeferredSample:
+    """
+    ``n`` draws from a distribution as it is now, made later: the distribution is cloned, and the draw uses its own
+    generator seeded with ``seed``, so calling it at any time (or several times) gives the same ``(n, D)`` float32
+    tensor. The acting ensemble is drawn this way (:meth:`ParameterPolicy.set_acting_params
+    <sb3_vbppe.common.policies.ParameterPolicy.set_acting_params>`): only if something acts.
+
+    :param distribution: the distribution (copied)
+    :param n: number of draws
+    :param seed: seed of the draw's generator
+    """
+
+    def __init__(self, distribution: SearchDistribution, n: int, seed: int) -> None:
+        self.distribution = distribution.clone()
+        self.n = check_int("n", n, low=0)
+        self.seed = int(seed)
+
+    def __call__(self) -> th.Tensor:
+        return self.distribution.sample(self.n, th.Generator().manual_seed(self.seed)).float()
 
 
 def _as_buffer(value: np.ndarray | float) -> th.Tensor:
@@ -220,6 +245,9 @@ class DiagonalStudentT(SearchDistribution):
             return th.distributions.Normal(self.loc, self.scale, validate_args=False)
         return th.distributions.StudentT(self.df, self.loc, self.scale, validate_args=False)
 
+    def clone(self) -> DiagonalStudentT:
+        return DiagonalStudentT(float(self.df), self.loc.numpy(), self.scale.numpy(), self.prior, self.eq6_scale)
+
     def sample(self, n: int, generator: th.Generator | None = None) -> th.Tensor:
         n = check_int("n", n, low=0)
         if self.is_gaussian:
@@ -262,6 +290,9 @@ class DiagonalGaussian(SearchDistribution):
 
     def _set(self, mean: np.ndarray, std: np.ndarray) -> None:
         self._set_location_scale(mean, std)
+
+    def clone(self) -> DiagonalGaussian:
+        return DiagonalGaussian(self.loc.numpy(), self.std.numpy(), self.min_std)
 
     def sample(self, n: int, generator: th.Generator | None = None) -> th.Tensor:
         n = check_int("n", n, low=0)

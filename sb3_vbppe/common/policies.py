@@ -7,7 +7,10 @@ The network is an SB3-style MLP (``net_arch``, ``activation_fn``); ``theta`` is 
 plain torch module.
 
 The policy holds no trainable parameters, only buffers: the **acting ensemble** (``M = ensemble_size`` parameter vectors
-drawn from the search distribution after each update) and the search distribution's **location**. It acts with the
+drawn from the search distribution after each update) and the search distribution's **location**. The ensemble may be
+given as a deferred draw (:meth:`ParameterPolicy.set_acting_params`): it is then drawn the first time anything reads it
+(``predict``, ``policy.ensemble``, ``state_dict`` and so saving), so training that never acts between updates does not
+pay for ``M * D`` draws per iteration. It acts with the
 ensemble average ``u*(x) = (1/M) sum_m pi(x, theta_m)``, the Monte Carlo estimate of the paper's
 ``u* = E_p(theta)[pi(x, theta)]`` (section II.A), or with ``pi(x, E[theta])`` when ``ensemble_size=0``.
 """
@@ -15,7 +18,7 @@ ensemble average ``u*(x) = (1/M) sum_m pi(x, theta_m)``, the Monte Carlo estimat
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
@@ -125,6 +128,8 @@ class ParameterPolicy(BasePolicy):
         self.mean_params: th.Tensor
         self.register_buffer("ensemble", th.zeros(self.ensemble_size, self.n_params))
         self.register_buffer("mean_params", th.zeros(self.n_params))
+        #: a deferred draw of the acting ensemble, made on first use (see :meth:`set_acting_params`)
+        self._pending_ensemble: Callable[[], th.Tensor] | None = None
         #: the running observation statistics (``None`` without ``normalize_observations``)
         self.obs_normalizer = ObservationNormalizer(self.obs_dim) if normalize_observations else None
 
@@ -250,15 +255,66 @@ class ParameterPolicy(BasePolicy):
 
     # --- acting -----------------------------------------------------------------------------------------------------
 
-    def set_acting_params(self, mean: th.Tensor, ensemble: th.Tensor) -> None:
-        """Store the search distribution's location ``(D,)`` and the acting ensemble ``(M, D)`` (cast to float32)."""
-        if ensemble.shape != self.ensemble.shape or mean.shape != self.mean_params.shape:
-            raise ValueError(
-                f"expected mean {tuple(self.mean_params.shape)} and ensemble {tuple(self.ensemble.shape)}, "
-                f"got {tuple(mean.shape)} and {tuple(ensemble.shape)}"
-            )
+    def set_acting_params(self, mean: th.Tensor, ensemble: th.Tensor | Callable[[], th.Tensor]) -> None:
+        """
+        Store the search distribution's location ``(D,)`` and the acting ensemble ``(M, D)`` (cast to float32).
+
+        :param mean: the location
+        :param ensemble: the ensemble, or a deferred draw: a callable returning it, called once, the first time the
+            ensemble is read (``predict``, ``policy.ensemble``, ``state_dict``); it must return the same tensor
+            whenever it is called (a seeded draw from a frozen copy of the distribution)
+        """
+        if mean.shape != self.mean_params.shape:
+            raise ValueError(f"expected mean {tuple(self.mean_params.shape)}, got {tuple(mean.shape)}")
         self.mean_params.copy_(mean)
-        self.ensemble.copy_(ensemble)
+        if isinstance(ensemble, th.Tensor):
+            self._store_ensemble(ensemble)
+            self._pending_ensemble = None
+        else:
+            self._pending_ensemble = ensemble
+
+    def _store_ensemble(self, ensemble: th.Tensor) -> None:
+        buffer = self._buffers["ensemble"]
+        assert buffer is not None
+        if ensemble.shape != buffer.shape:
+            raise ValueError(f"expected ensemble {tuple(buffer.shape)}, got {tuple(ensemble.shape)}")
+        buffer.copy_(ensemble)
+
+    def _materialize_ensemble(self) -> None:
+        """Make a deferred ensemble draw now (no-op if there is none)."""
+        draw = self._pending_ensemble
+        if draw is not None:
+            self._store_ensemble(draw())
+            self._pending_ensemble = None
+
+    def __getattr__(self, name: str) -> Any:
+        # Buffers are reached through nn.Module.__getattr__: reading the ensemble first makes any deferred draw.
+        if name == "ensemble" and self.__dict__.get("_pending_ensemble") is not None:
+            self._materialize_ensemble()
+        return super().__getattr__(name)
+
+    def _save_to_state_dict(self, destination: dict[str, Any], prefix: str, keep_vars: bool) -> None:
+        self._materialize_ensemble()  # a saved policy holds the ensemble it acts with
+        super()._save_to_state_dict(destination, prefix, keep_vars)
+
+    def _load_from_state_dict(self, *args: Any, **kwargs: Any) -> None:
+        self._pending_ensemble = None  # the loaded ensemble replaces any deferred draw
+        super()._load_from_state_dict(*args, **kwargs)
+
+    def snapshot(self) -> tuple[dict[str, th.Tensor], Callable[[], th.Tensor] | None]:
+        """A copy of the buffers and any deferred ensemble draw, without making the draw (for :meth:`restore`)."""
+        pending, self._pending_ensemble = self._pending_ensemble, None
+        try:
+            state = {name: value.clone() for name, value in self.state_dict().items()}
+        finally:
+            self._pending_ensemble = pending
+        return state, pending
+
+    def restore(self, snapshot: tuple[dict[str, th.Tensor], Callable[[], th.Tensor] | None]) -> None:
+        """Return to a :meth:`snapshot`."""
+        state, pending = snapshot
+        self.load_state_dict(state)
+        self._pending_ensemble = pending
 
     @contextmanager
     def mean_parameters(self) -> Iterator[None]:

@@ -28,6 +28,9 @@ if TYPE_CHECKING:
 
 #: Use the grouped ``(G, K, in)`` forward whenever the slots allow it (see :class:`_ParameterLayout`).
 GROUPED_FORWARD = True
+#: The empty result of :meth:`EpisodeScheduler.step` (no episode ended); read-only, shared.
+_NO_SLOTS = np.zeros(0, dtype=np.int64)
+_NO_SLOTS.flags.writeable = False
 #: Marks an env slot with no job (all jobs handed out): it keeps stepping with its last candidate, unused.
 IDLE = -1
 
@@ -81,7 +84,9 @@ class EpisodeScheduler:
             # Every slot is busy (always, until the first slot runs out of jobs): no masking.
             self.slot_return += rewards
             self.slot_length += 1
-            ended = np.flatnonzero(dones)
+            if not dones.any():
+                return _NO_SLOTS, _NO_SLOTS
+            ended = dones.nonzero()[0]
         else:
             active = self.slot_job >= 0
             self.slot_return += np.where(active, rewards, 0.0)

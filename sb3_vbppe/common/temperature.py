@@ -56,8 +56,12 @@ LOG_BETA_TOL = 1e-12
 #: than ``w`` towards high returns); with ``v > 0`` or the entropy term it need not, and the scan catches a violation
 #: anywhere on the path up to its resolution, so the rule "stop at the first violation" is kept.
 ESS_SCAN_POINTS = 16
-#: Safety net for the bisection loop: ``log2(2 * log(BETA_RANGE) / LOG_BETA_TOL)`` is about 46 halvings.
-MAX_BISECTIONS = 200
+#: Points evaluated at once in each round of the bisection: the bracket is cut into ``BISECTION_POINTS + 1`` equal parts
+#: and the part holding the sign change is kept, a 16-fold narrowing (four halvings) for the price of one vectorised
+#: evaluation, so about 12 rounds reach :data:`LOG_BETA_TOL` from the full range.
+BISECTION_POINTS = 15
+#: Safety net for the bisection loop: ``log16(2 * log(BETA_RANGE) / LOG_BETA_TOL)`` is about 12 rounds.
+MAX_BISECTION_ROUNDS = 60
 
 #: Which constraint decided the solution:
 #:
@@ -95,38 +99,50 @@ class TemperatureSolution:
     status: SolveStatus
 
 
-def _softmax(h: np.ndarray) -> np.ndarray:
-    e = np.exp(h - h.max())
-    return e / e.sum()
+def _softmax_rows(h: np.ndarray) -> np.ndarray:
+    """Softmax of each row of ``h`` ``(m, n)``."""
+    e = np.exp(h - h.max(axis=1, keepdims=True))
+    e /= e.sum(axis=1, keepdims=True)
+    return e
 
 
-def _kl_to_uniform(w: np.ndarray) -> float:
-    """``KL(w || uniform) = sum w log(J w)`` with ``0 log 0 = 0``, clipped into ``[0, log J]`` against rounding."""
-    n = w.shape[0]
-    positive = w > 0.0
-    kl = float(np.sum(w[positive] * np.log(n * w[positive])))
-    return min(max(kl, 0.0), math.log(n))
+def _kl_to_uniform_rows(w: np.ndarray) -> np.ndarray:
+    """``KL(w || uniform) = sum w log(n w)`` per row, with ``0 log 0 = 0``, clipped into ``[0, log n]`` against rounding."""
+    n = w.shape[1]
+    terms = np.zeros_like(w)
+    np.log(n * w, out=terms, where=w > 0.0)  # log(n w) where w > 0, else 0
+    terms *= w
+    kl = terms.sum(axis=1)
+    np.maximum(kl, 0.0, out=kl)
+    return np.minimum(kl, math.log(n), out=kl)
 
 
-def _bisect_log_beta(g: Callable[[float], float], lo: float, hi: float) -> float:
+def _bisect_log_beta(g: Callable[[np.ndarray], np.ndarray], lo: float, hi: float) -> float:
     """
-    Bisection for the sign change of an increasing function ``g`` of ``x = log beta`` on ``[lo, hi]``.
+    Bisection for the sign change of an increasing function ``g`` of ``x = log beta`` on ``[lo, hi]`` (``g`` takes and
+    returns arrays: one value per point), :data:`BISECTION_POINTS` points per round.
 
     Returns ``lo`` if ``g(lo) >= 0``, ``hi`` if ``g(hi) <= 0``, and otherwise the left end of the final bracket
     (where ``g <= 0``), so that inequality constraints written as ``g <= 0`` hold exactly at the returned point.
     """
-    if g(lo) >= 0.0:
+    ends = g(np.array([lo, hi]))
+    if ends[0] >= 0.0:
         return lo
-    if g(hi) <= 0.0:
+    if ends[1] <= 0.0:
         return hi
-    for _ in range(MAX_BISECTIONS):
+    fractions = np.arange(1, BISECTION_POINTS + 1) / (BISECTION_POINTS + 1)
+    for _ in range(MAX_BISECTION_ROUNDS):
         if hi - lo <= LOG_BETA_TOL:
             break
-        mid = 0.5 * (lo + hi)
-        if g(mid) <= 0.0:
-            lo = mid
-        else:
-            hi = mid
+        points = lo + (hi - lo) * fractions
+        above = np.flatnonzero(g(points) > 0.0)
+        # Keep the part from the last point with g <= 0 to the first with g > 0 (all points before it have g <= 0).
+        first = int(above[0]) if above.size else BISECTION_POINTS
+        new_lo = float(points[first - 1]) if first > 0 else lo
+        new_hi = float(points[first]) if first < BISECTION_POINTS else hi
+        if new_lo == lo and new_hi == hi:
+            break  # the bracket is as narrow as float64 allows
+        lo, hi = new_lo, new_hi
     return lo
 
 
@@ -195,39 +211,40 @@ def solve_temperature(
     # The beta-independent part of H (eq. 11), plus the importance log-ratios of reused samples.
     offset = -entropy_coef * logp_c if rho is None else rho - entropy_coef * logp_c
 
-    def log_weights_at(x: float) -> np.ndarray:
-        """``H_j`` at ``b = exp(x)``, up to a constant (eq. 11)."""
-        b = math.exp(x)
+    # Everything below is evaluated at many points x = log b at once: arrays (m,) of points, (m, n) of weights.
+    def log_weights_at(x: np.ndarray) -> np.ndarray:
+        """``H_j`` at ``b = exp(x)`` for each point, up to a constant per point (eq. 11): ``(m, n)``."""
+        b = np.exp(x)[:, None]
         return b * r_n + 0.5 * b * b * v_n_c + offset
 
-    def weights_at(x: float) -> np.ndarray:
-        return _softmax(log_weights_at(x))
+    def kl_estimate(w: np.ndarray) -> np.ndarray:
+        """The sample estimate of ``KL(q || p)`` for each row of weights ``w`` (module docstring)."""
+        return _kl_to_uniform_rows(w) if rho is None else _kl_to_uniform_rows(w) - w @ rho
 
-    def kl_estimate(w: np.ndarray) -> float:
-        """The sample estimate of ``KL(q || p)`` for weights ``w`` (module docstring)."""
-        return _kl_to_uniform(w) if rho is None else _kl_to_uniform(w) - float(w @ rho)
+    def lagrangian(x: np.ndarray) -> np.ndarray:
+        """``L(beta)`` of the first-order condition (module docstring) at each point; ``beta**2 v = b**2 v_n``."""
+        b = np.exp(x)
+        w = _softmax_rows(log_weights_at(x))
+        return kl_estimate(w) + 0.5 * b * b * (w @ v_n) + entropy_coef * (w @ logp_c)
 
-    def lagrangian(x: float) -> float:
-        """``L(beta)`` of the first-order condition (module docstring); ``beta**2 v = b**2 v_n``."""
-        b = math.exp(x)
-        w = weights_at(x)
-        return kl_estimate(w) + 0.5 * b * b * float(w @ v_n) + entropy_coef * float(w @ logp_c)
+    def ess_of(w: np.ndarray) -> np.ndarray:
+        return 1.0 / np.einsum("ij,ij->i", w, w)
 
-    def ess_at(x: float) -> float:
-        w = weights_at(x)
-        return 1.0 / float(w @ w)
+    def ess_at(x: np.ndarray) -> np.ndarray:
+        return ess_of(_softmax_rows(log_weights_at(x)))
 
     # beta*(c1) for c1 = 0 and c1 = kl_bound (with alpha = 0 there is no c1 dependence: both are beta*(0)).
     target = alpha * kl_bound
     x_zero = _bisect_log_beta(lagrangian, lo, hi)
     x_kl = _bisect_log_beta(lambda x: lagrangian(x) - target, lo, hi) if alpha > 0.0 else x_zero
-    capped = x_kl == hi and lagrangian(hi) < target
+    capped = x_kl == hi and float(lagrangian(np.array([hi]))[0]) < target
     status: SolveStatus
 
     # Line search over c1 (eq. 14): walk beta from beta*(0) towards beta*(kl_bound) and stop at the first point that
     # breaks the ESS bound; a scan finds the first violation, a bisection then pins the crossing.
     scan = np.linspace(x_zero, x_kl, ESS_SCAN_POINTS)
-    first_bad = next((i for i, x in enumerate(scan) if ess_at(float(x)) < ess_bound), None)
+    violations = np.flatnonzero(ess_at(scan) < ess_bound)
+    first_bad = int(violations[0]) if violations.size else None
     if first_bad is None:
         x, c1, status = x_kl, kl_bound, ("cap" if capped else "kl")
     elif first_bad == 0:
@@ -235,13 +252,14 @@ def solve_temperature(
     else:
         # ESS >= bound at scan[first_bad - 1] and < bound at scan[first_bad]: keep the side where ESS >= bound.
         x = _bisect_log_beta(lambda x: ess_bound - ess_at(x), float(scan[first_bad - 1]), float(scan[first_bad]))
-        c1 = min(max(lagrangian(x) / alpha, 0.0), kl_bound)
+        c1 = min(max(float(lagrangian(np.array([x]))[0]) / alpha, 0.0), kl_bound)
         status = "ess"
 
     b = math.exp(x)
-    h = log_weights_at(x)
+    h_row = log_weights_at(np.array([x]))
+    w_row = _softmax_rows(h_row)  # the same computation as in the constraints' checks above
+    h, w = h_row[0], w_row[0]
     h_max = float(h.max())
-    w = _softmax(h)
     log_mean_exp = h_max + math.log(float(np.mean(np.exp(h - h_max))))
     # F of eq. (10) in the original units: the centring shifts are added back, and (1 - alpha) c2 cancels.
     objective = scale * ((log_mean_exp + alpha * c1) / b + 0.5 * b * v_n_min) + r_max
@@ -250,8 +268,8 @@ def solve_temperature(
         beta=beta,
         c1=float(c1),
         weights=w,
-        kl=kl_estimate(w),
-        ess=1.0 / float(w @ w),
+        kl=float(kl_estimate(w_row)[0]),
+        ess=float(ess_of(w_row)[0]),
         objective=float(objective),
         c2=c2,
         status=status,

@@ -99,8 +99,11 @@ class VecPendulum(VecEnv):
     def _observe(self, index: slice | np.ndarray = slice(None)) -> np.ndarray:
         """Observations of envs ``index``; also keeps their ``sin(theta)`` for the next step's dynamics."""
         theta = self._theta[index]
-        sin_theta = np.sin(theta)
-        self._sin_theta[index] = sin_theta
+        if isinstance(index, slice):  # all envs: straight into the kept array
+            sin_theta = np.sin(theta, out=self._sin_theta)
+        else:
+            sin_theta = np.sin(theta)
+            self._sin_theta[index] = sin_theta
         obs = np.empty((theta.shape[0], 3), dtype=np.float32)
         # float64 results rounded to float32 on output, exactly as gymnasium's np.array(..., dtype=np.float32)
         np.cos(theta, out=obs[:, 0], casting="same_kind")
@@ -152,7 +155,9 @@ class VecPendulum(VecEnv):
         action's dtype, float32), so every value is bit for bit gymnasium's; only the temporaries are reused.
         """
         theta, theta_dot, tmp = self._theta, self._theta_dot, self._scratch
-        u = np.clip(self._actions[:, 0], -MAX_TORQUE, MAX_TORQUE)
+        # np.clip(x, low, high) is minimum(maximum(x, low), high), NaN included; the two ufuncs skip clip's Python wrapper
+        u = np.maximum(self._actions[:, 0], -MAX_TORQUE)
+        np.minimum(u, MAX_TORQUE, out=u)
         # costs = angle_normalize(theta) ** 2 + 0.1 * theta_dot**2 + 0.001 * (u**2)
         costs = np.add(theta, np.pi)
         np.remainder(costs, 2 * np.pi, out=costs)
@@ -170,7 +175,8 @@ class VecPendulum(VecEnv):
         tmp += u
         np.multiply(tmp, DT, out=tmp)
         theta_dot += tmp
-        np.clip(theta_dot, -MAX_SPEED, MAX_SPEED, out=theta_dot)
+        np.maximum(theta_dot, -MAX_SPEED, out=theta_dot)
+        np.minimum(theta_dot, MAX_SPEED, out=theta_dot)
         np.multiply(theta_dot, DT, out=tmp)
         theta += tmp
         return np.negative(costs, out=costs)
@@ -194,8 +200,8 @@ class VecPendulum(VecEnv):
         if any(empty):
             empty[:] = [info if not info else {} for info in empty]
         infos = empty.copy()
-        ended = np.flatnonzero(dones)
-        if ended.size:
+        if dones.any():
+            ended = dones.nonzero()[0]
             now = time.time()
             for i in ended:
                 infos[i] = {
