@@ -483,3 +483,35 @@ def test_layout_switches_between_grouped_and_per_slot(n_envs):
     assert len(set(lengths)) > 1
     for value in model._last_returns.ravel():
         assert np.any(np.isclose(recorded, value))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_alive_bonus_offset_scores_return_plus_offset_per_step(algo):
+    """The fitness is ``return + offset * length`` (sb3-contrib ARS's ``alive_bonus_offset``); logged returns stay raw."""
+    seen = []
+    model = make(algo, "CartPole-v1", alive_bonus_offset=-0.75)
+    original = model._reward_estimate
+
+    def spy(fitness):
+        seen.append(fitness.copy())
+        return original(fitness)
+
+    model._reward_estimate = spy
+    model.learn(1, log_interval=None)
+    returns = model._last_returns
+    # CartPole pays 1 per step, so the raw return is the length and the fitness 0.25 per step.
+    np.testing.assert_array_equal(seen[0], returns - 0.75 * returns)
+    assert np.all(seen[0] == 0.25 * returns)
+    episode_returns = [info["r"] for info in model.ep_info_buffer]
+    assert sorted(episode_returns) == sorted(returns.ravel().tolist())  # the logs see raw returns
+    # The offset is saved and loaded with the model.
+    assert type(model).load(_saved(model)).alive_bonus_offset == -0.75
+
+
+def _saved(model):
+    import io
+
+    buffer = io.BytesIO()
+    model.save(buffer)
+    buffer.seek(0)
+    return buffer

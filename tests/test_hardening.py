@@ -78,6 +78,7 @@ BAD_VALUES = {
     "init_std": [0.0, -1.0, math.inf, "1"],
     "ensemble_size": [-1, 2.5, "8"],
     "seed": [-1, 1.5, "0"],
+    "alive_bonus_offset": [math.nan, -math.inf, "-1", None],
 }
 
 

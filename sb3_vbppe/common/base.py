@@ -109,6 +109,10 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     :param normalize_observations: normalise observations with running statistics that are part of the policy,
         frozen during an iteration and updated after it from all its observations (ARS "V2",
         :mod:`sb3_vbppe.common.obs_norm`); off by default (the paper has none)
+    :param alive_bonus_offset: added to every step's reward in the fitness the candidates are weighted by (not in the
+        logged returns): a candidate's fitness is ``return + alive_bonus_offset * episode_length``, as sb3-contrib's
+        ARS does; ``-1`` cancels the per-step alive bonus of Hopper and Walker2d (ARS, Mania et al. 2018, section 4).
+        0 (default): the raw return, the paper's fitness
     :param policy_kwargs: passed to the policy (``net_arch``, ``activation_fn``)
     :param stats_window_size: episodes averaged for ``rollout/ep_rew_mean`` and ``rollout/ep_len_mean``
     :param tensorboard_log: TensorBoard log folder (``None``: no TensorBoard)
@@ -139,6 +143,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         ensemble_size: int = DEFAULT_ENSEMBLE_SIZE,
         reuse_iterations: int = 0,
         normalize_observations: bool = False,
+        alive_bonus_offset: float = 0.0,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -157,6 +162,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.ensemble_size = ensemble_size
         self.reuse_iterations = reuse_iterations
         self.normalize_observations = normalize_observations
+        self.alive_bonus_offset = alive_bonus_offset
         self._validate_hyperparameters()
         if reuse_iterations and normalize_observations:
             warnings.warn(
@@ -212,6 +218,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         check_int("reuse_iterations", self.reuse_iterations, low=0)
         if not isinstance(self.normalize_observations, bool):
             raise TypeError(f"normalize_observations must be a bool, got {self.normalize_observations!r}")
+        check_real("alive_bonus_offset", self.alive_bonus_offset)
 
     def _check_n_envs(self, env: VecEnv) -> None:
         n_jobs = int(self.population_size) * int(self.n_eval_episodes)
@@ -370,8 +377,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         callback.on_rollout_end()
         self._check_returns(result.returns)
 
-        # Line 8: mean-reward posterior per candidate (eqs. 7, 8).
-        r_tilde, v_tilde = self._reward_estimate(result.returns)
+        # Line 8: mean-reward posterior per candidate (eqs. 7, 8), of the returns or the offset fitness.
+        r_tilde, v_tilde = self._reward_estimate(self._fitness(result.returns, result.lengths))
         # Lines 10-12: c2, beta, c1 and the weights (eqs. 10-14), with any reused samples (section V.A).
         weighted = weigh_samples(
             self.reuse_buffer,
@@ -396,6 +403,11 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self._last_reward_estimate = (r_tilde, v_tilde)
         self._last_returns = result.returns
         return True
+
+    def _fitness(self, returns: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+        """What the candidates are scored by: the returns, plus ``alive_bonus_offset`` per step taken (ARS's offset)."""
+        offset = float(self.alive_bonus_offset)
+        return returns if offset == 0.0 else returns + offset * lengths
 
     def _check_returns(self, returns: np.ndarray) -> None:
         """Stop with a clear error (the model left as after the last completed iteration) on a NaN or infinite return."""

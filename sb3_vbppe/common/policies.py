@@ -115,8 +115,12 @@ class ParameterPolicy(BasePolicy):
             assert isinstance(action_space, spaces.Discrete)
             self.action_dim = int(action_space.n)
         self.activation = activation_fn()
+        #: ``(-1, *shape)`` of a ``Box`` action space (``None`` for ``Discrete``), its dtype and bounds as
+        #: :meth:`to_env_actions` uses them
+        self._box_shape: tuple[int, ...] | None = None
         if isinstance(action_space, spaces.Box):
-            #: the ``Box`` bounds as :meth:`to_env_actions` uses them
+            self._box_shape = (-1, *action_space.shape)
+            self._action_dtype = action_space.dtype
             self._low = action_space.low
             self._half_range = 0.5 * (action_space.high - action_space.low)
         #: ``(in, out)`` of each linear layer, input to output
@@ -242,15 +246,15 @@ class ParameterPolicy(BasePolicy):
         """
         if isinstance(outputs, th.Tensor):
             outputs = outputs.cpu().numpy()
-        if isinstance(self.action_space, spaces.Box):
+        if self._box_shape is not None:
             # SB3's unscale_action, low + 0.5 (a + 1) (high - low), with the same rounding (halving is exact), in place
-            actions = outputs.reshape((-1, *self.action_space.shape)) + 1.0
+            actions = np.add(outputs.reshape(self._box_shape), 1.0)
             if actions.dtype == self._half_range.dtype:
-                actions *= self._half_range
-                actions += self._low
+                np.multiply(actions, self._half_range, out=actions)
+                np.add(actions, self._low, out=actions)
             else:
                 actions = actions * self._half_range + self._low
-            return actions.astype(self.action_space.dtype, copy=False)
+            return actions.astype(self._action_dtype, copy=False)
         return outputs.argmax(axis=-1)
 
     # --- acting -----------------------------------------------------------------------------------------------------

@@ -202,16 +202,14 @@ class VecPendulum(VecEnv):
         infos = empty.copy()
         if dones.any():
             ended = dones.nonzero()[0]
-            now = time.time()
-            for i in ended:
+            elapsed = round(time.time() - self._t_start, 6)
+            terminal = obs[ended]  # a new array: each info gets its own row of it
+            returns, lengths = self.episode_return[ended].tolist(), self.episode_steps[ended].tolist()
+            for k, i in enumerate(ended.tolist()):
                 infos[i] = {
                     "TimeLimit.truncated": True,
-                    "terminal_observation": obs[i].copy(),
-                    "episode": {
-                        "r": round(float(self.episode_return[i]), 6),
-                        "l": int(self.episode_steps[i]),
-                        "t": round(now - self._t_start, 6),
-                    },
+                    "terminal_observation": terminal[k],
+                    "episode": {"r": round(returns[k], 6), "l": lengths[k], "t": elapsed},
                 }
             obs[ended] = self._reset_envs(ended)
         return obs, rewards, dones, infos

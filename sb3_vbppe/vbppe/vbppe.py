@@ -56,6 +56,9 @@ class VBPPE(ParameterExplorationAlgorithm):
         section V.A, ``docs/algorithm.md`` section 10); 0 (default): the paper's algorithm
     :param normalize_observations: ARS-style observation normalisation inside the policy, frozen during an iteration
         and updated after it (:mod:`sb3_vbppe.common.obs_norm`); off by default (the paper has none)
+    :param alive_bonus_offset: added to each step's reward in the fitness (``return + offset * length``, as ARS's
+        ``alive_bonus_offset``; ``-1`` cancels Hopper's and Walker2d's alive bonus); logged returns stay raw; 0
+        (default): the paper's fitness
     :param policy_kwargs: ``net_arch`` (default ``[40, 40]``) and ``activation_fn`` (default ``th.nn.Tanh``)
     :param stats_window_size: window of the episode statistics in the logs
     :param tensorboard_log: TensorBoard log folder
@@ -85,6 +88,7 @@ class VBPPE(ParameterExplorationAlgorithm):
         ensemble_size: int = DEFAULT_ENSEMBLE_SIZE,
         reuse_iterations: int = 0,
         normalize_observations: bool = False,
+        alive_bonus_offset: float = 0.0,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -108,6 +112,7 @@ class VBPPE(ParameterExplorationAlgorithm):
             ensemble_size=ensemble_size,
             reuse_iterations=reuse_iterations,
             normalize_observations=normalize_observations,
+            alive_bonus_offset=alive_bonus_offset,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,

@@ -78,6 +78,7 @@ Hopper-v5:
   init_std: 0.25
   min_std: 0.001
   normalize_observations: True
+  alive_bonus_offset: -1  # as the RL Zoo's ARS entry: cancels the alive bonus of 1 per step in the fitness
 
 HalfCheetah-v5:
   n_envs: 16
@@ -102,3 +103,4 @@ Walker2d-v5:
   init_std: 0.25
   min_std: 0.001
   normalize_observations: True
+  alive_bonus_offset: -1  # as the RL Zoo's ARS entry: cancels the alive bonus of 1 per step in the fitness

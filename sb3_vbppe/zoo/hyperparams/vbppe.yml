@@ -75,6 +75,7 @@ Hopper-v5:
   ess_fraction: 0.5
   init_std: 0.25
   normalize_observations: True
+  alive_bonus_offset: -1  # as the RL Zoo's ARS entry: cancels the alive bonus of 1 per step in the fitness
 
 HalfCheetah-v5:
   n_envs: 16
@@ -97,3 +98,4 @@ Walker2d-v5:
   ess_fraction: 0.5
   init_std: 0.25
   normalize_observations: True
+  alive_bonus_offset: -1  # as the RL Zoo's ARS entry: cancels the alive bonus of 1 per step in the fitness
