@@ -1,10 +1,13 @@
 """
 Scale-out on Ray: the in-process engine against ``RayEvaluator`` with ``--workers`` workers, side by side in one run.
 
-Two cases, each measured ``--repeats`` times, interleaved (in-process, Ray, in-process, Ray, ...), medians reported:
+Three cases, each measured ``--repeats`` times, interleaved (in-process, Ray, in-process, Ray, ...), medians reported:
 
   * Hopper-v5 (``gymnasium[mujoco]``): VBPPE with J = 32, K = 4, MLP 11-32-32-3 tanh, init_std 0.5; in-process on a
     ``DummyVecEnv`` of ``--hopper-envs`` Hoppers, Ray with ``--workers`` actors of ``--hopper-envs / --workers`` envs;
+    from the initial distribution, whose episodes last about 14 steps;
+  * the same after ``--hopper-pretrain-steps`` steps of in-process training (seed 0, saved once and loaded by both
+    engines, so both run the same iterations: longer episodes, as in most of a real run);
   * the vectorised Pendulum, the paper's settings (J = K = 26, 3-40-40-1): in-process on ``make_vec_pendulum(676)``,
     Ray with ``--workers`` actors each stepping ``676 / --workers`` numpy pendulums (``vectorized=True``).
 
@@ -76,6 +79,19 @@ def measure(case: str, args: argparse.Namespace, repeats: int) -> dict[str, list
             return VBPPE("MlpPolicy", "Hopper-v5", evaluator=evaluator, seed=0, **HOPPER)
 
         iterations = args.hopper_iterations
+    elif case == "hopper-trained":
+        per_worker = max(1, args.hopper_envs // args.workers)
+        saved = pretrained_hopper(args)
+
+        def in_process() -> VBPPE:
+            return VBPPE.load(saved, env=make_vec_env("Hopper-v5", n_envs=args.hopper_envs, seed=0))
+
+        evaluator = RayEvaluator("Hopper-v5", args.workers, envs_per_worker=per_worker)
+
+        def on_ray() -> VBPPE:
+            return VBPPE.load(saved, env=make_vec_env("Hopper-v5", n_envs=1, seed=0), evaluator=evaluator)
+
+        iterations = args.hopper_iterations
     else:
         evaluator = RayEvaluator("Pendulum-v1", args.workers, envs_per_worker=676 // args.workers, vectorized=True)
 
@@ -92,6 +108,17 @@ def measure(case: str, args: argparse.Namespace, repeats: int) -> dict[str, list
             results[name].append(timed_learn(make(), iterations, evaluator if name == "ray" else None))
     evaluator.close()
     return results
+
+
+def pretrained_hopper(args: argparse.Namespace) -> Path:
+    """Train the Hopper case in-process for ``--hopper-pretrain-steps`` steps (seed 0) and save it to a temporary file."""
+    import tempfile
+
+    model = VBPPE("MlpPolicy", make_vec_env("Hopper-v5", n_envs=args.hopper_envs, seed=0), seed=0, **HOPPER)
+    model.learn(args.hopper_pretrain_steps, log_interval=None)
+    path = Path(tempfile.mkdtemp()) / "hopper_pretrained.zip"
+    model.save(path)
+    return path
 
 
 def expected_efficiency(seconds_per_episode: float, overhead: float, update: float, episodes: int, workers: int) -> float:
@@ -114,7 +141,9 @@ def main() -> None:
     parser.add_argument("--hopper-envs", type=int, default=8)
     parser.add_argument("--hopper-iterations", type=int, default=3)
     parser.add_argument("--pendulum-iterations", type=int, default=5)
-    parser.add_argument("--cases", nargs="+", default=["hopper", "pendulum"], choices=["hopper", "pendulum"])
+    parser.add_argument("--hopper-pretrain-steps", type=int, default=300_000)
+    cases = ["hopper", "hopper-trained", "pendulum"]
+    parser.add_argument("--cases", nargs="+", default=cases, choices=cases)
     parser.add_argument("--write", type=Path, default=None)
     args = parser.parse_args()
     os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
@@ -145,8 +174,10 @@ def main() -> None:
             lines.append(f"| {case} | {engine} | {rate:.3g} | {seconds:.3f} | {steps:.0f} | {overhead} | {rate / base:.2f} |")
             summary[(case, name)] = dict(rate=rate, seconds=seconds, steps=steps, runs=runs)
         print("\n".join(lines[-2:]), flush=True)
-    if ("hopper", "ray") in summary:
-        ray_runs = summary[("hopper", "ray")]["runs"]
+    for case in ("hopper", "hopper-trained"):
+        if (case, "ray") not in summary:
+            continue
+        ray_runs = summary[(case, "ray")]["runs"]
         overhead = statistics.median(r["ray_overhead"] for r in ray_runs)
         wall = statistics.median(r["evaluation_wall"] for r in ray_runs)
         update = max(0.0, statistics.median(r["seconds_per_iteration"] for r in ray_runs) - wall)
@@ -155,7 +186,7 @@ def main() -> None:
         per_episode = (wall - overhead) * args.workers / episodes
         lines += [
             "",
-            f"Expected efficiency for Hopper (`expected_efficiency`: measured {per_episode * 1e3:.1f} ms per episode at "
+            f"Expected efficiency for `{case}` (`expected_efficiency`: measured {per_episode * 1e3:.1f} ms per episode at "
             f"this stage of training, Ray overhead {overhead * 1e3:.1f} ms and learner update {update * 1e3:.1f} ms per "
             "iteration, taken as constant):",
             "",

@@ -4,7 +4,9 @@ dynamics, the Student-t draws, the unscaling of actions, the scheduler), and wha
 (the numpy forward against the policy's torch network).
 """
 
+import copy
 import math
+import pickle
 
 import gymnasium as gym
 import numpy as np
@@ -101,6 +103,20 @@ def test_reused_empty_infos_stay_empty_and_lists_are_new():
     assert all(set(info) == {"TimeLimit.truncated", "terminal_observation", "episode"} for info in third)
     fourth = venv.step(actions)[3]
     assert all(info == {} for info in fourth)
+    # Every way of writing into a dict is seen, and the dicts still behave as dicts (pickle and copy included).
+    long = VecPendulum(4, seed=0, max_episode_steps=100)
+    long.reset()
+    writes = [
+        lambda d: d.update(a=1),
+        lambda d: d.setdefault("a", 1),
+        lambda d: d.__ior__({"a": 1}),
+        lambda d: d.__setitem__("a", 1),
+    ]
+    for write in writes:
+        write(long.step(actions)[3][1])
+        assert all(info == {} for info in long.step(actions)[3])
+    info = long.step(actions)[3][0]
+    assert isinstance(info, dict) and pickle.loads(pickle.dumps(info)) == {} and copy.deepcopy(info) == {}
 
 
 # --- the Student-t draws ---------------------------------------------------------------------------------------------
@@ -245,3 +261,45 @@ def test_general_path_on_gymnasium_envs_still_runs(algo):
     model = algo("MlpPolicy", env, population_size=4, n_eval_episodes=4, seed=0)
     model.learn(2_000, log_interval=None)
     assert model.num_timesteps >= 2_000 and len(set(model._last_returns.ravel())) > 1
+
+
+# --- the whole hot path ----------------------------------------------------------------------------------------------
+
+
+def _reference_step_arrays(self):
+    """VecPendulum's step through the plain reference dynamics above."""
+    theta, theta_dot, rewards, obs = reference_pendulum_step(self._theta, self._theta_dot, self._actions)
+    self._theta[:], self._theta_dot[:], self._sin_theta[:] = theta, theta_dot, np.sin(theta)
+    self.episode_steps += 1
+    self.episode_return += rewards
+    return obs, rewards, self.episode_steps >= self.max_episode_steps
+
+
+def _reference_forward(self, inputs):
+    """BatchedNetwork's forward written plainly: allocating matmul, broadcasting bias add, np.tanh."""
+    hidden = inputs
+    for weight, bias, activation in zip(self.weights, self.biases, self.activations, strict=True):
+        hidden = np.matmul(hidden, weight) + bias
+        if activation is not None:
+            hidden = np.tanh(hidden)
+    return hidden
+
+
+@pytest.mark.parametrize("algo", [VBPPE, EPHERW])
+def test_hot_path_runs_are_bitwise_the_plain_references(algo, monkeypatch):
+    """
+    Three iterations of the paper's setting on the vectorised Pendulum give bit for bit the same search distribution
+    and acting ensemble as with the plain reference dynamics and forward: the in-place env, the full-shape biases and
+    every other shortcut of the hot path change nothing but speed (on any machine).
+    """
+    states = {}
+    for name in ("fast", "reference"):
+        if name == "reference":
+            monkeypatch.setattr(VecPendulum, "_step_arrays", _reference_step_arrays)
+            monkeypatch.setattr(BatchedNetwork, "__call__", _reference_forward)
+        model = algo("MlpPolicy", make_vec_pendulum(676, seed=0), seed=5)
+        model.learn(3 * 676 * 200, log_interval=None)
+        states[name] = dict(model.search_distribution.state_dict(), ensemble=model.policy.ensemble.clone())
+        states[name]["returns"] = th.as_tensor(model._last_returns)
+    for key, value in states["fast"].items():
+        assert th.equal(value, states["reference"][key]), key

@@ -43,6 +43,52 @@ def angle_normalize(x: np.ndarray) -> np.ndarray:
     return ((x + np.pi) % (2 * np.pi)) - np.pi
 
 
+class _ReusedInfo(dict):  # type: ignore[type-arg]
+    """
+    The empty info dict of a running episode, returned again at later steps while it stays empty: every method that
+    writes sets the flag ``written`` (shared by one env's dicts), so :meth:`VecPendulum.step_wait` replaces written
+    dicts without looking at all of them at every step.
+    """
+
+    __slots__ = ("_written",)
+
+    def __init__(self, written: list[bool]) -> None:
+        super().__init__()
+        self._written = written
+
+    def __setitem__(self, key: Any, value: Any) -> None:
+        self._written[0] = True
+        super().__setitem__(key, value)
+
+    def __delitem__(self, key: Any) -> None:
+        self._written[0] = True
+        super().__delitem__(key)
+
+    def __ior__(self, other: Any) -> _ReusedInfo:  # type: ignore[override,misc]
+        self._written[0] = True
+        return super().__ior__(other)  # type: ignore[return-value]
+
+    def update(self, *args: Any, **kwargs: Any) -> None:
+        self._written[0] = True
+        super().update(*args, **kwargs)
+
+    def setdefault(self, key: Any, default: Any = None) -> Any:
+        self._written[0] = True
+        return super().setdefault(key, default)
+
+    def pop(self, *args: Any) -> Any:
+        self._written[0] = True
+        return super().pop(*args)
+
+    def popitem(self) -> tuple[Any, Any]:
+        self._written[0] = True
+        return super().popitem()
+
+    def clear(self) -> None:
+        self._written[0] = True
+        super().clear()
+
+
 class VecPendulum(VecEnv):
     """
     ``N`` independent ``Pendulum-v1`` environments stepped together.
@@ -75,8 +121,10 @@ class VecPendulum(VecEnv):
         self._rng = np.random.default_rng()
         self._actions = np.zeros((n_envs, 1), dtype=np.float32)
         self._scratch = np.empty(n_envs)  # float64 work array of the in-place step
+        #: set by any write into a reused info dict (see :meth:`step_wait`)
+        self._infos_written = [False]
         #: the info dicts of the envs whose episode goes on, reused while they stay empty (see :meth:`step_wait`)
-        self._empty_infos: list[dict[str, Any]] = [{} for _ in range(n_envs)]
+        self._empty_infos: list[dict[str, Any]] = [_ReusedInfo(self._infos_written) for _ in range(n_envs)]
         if seed is not None:
             self.seed(seed)
 
@@ -191,14 +239,17 @@ class VecPendulum(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         """
         Step all pendulums. ``infos`` is a new list each step; an env whose episode goes on gets an empty dict, and
-        these empty dicts are reused from step to step (building 676 dicts was a fifth of the step's time). Any that
-        a consumer wrote into is replaced by a new empty one before the next step returns, so every info returned is
-        empty but for the episode ends'.
+        these empty dicts are reused from step to step (building 676 dicts was a fifth of the step's time). They are
+        ``dict`` subclasses that record any write (a flag shared by this env's dicts, so no step has to look at all of
+        them); any dict a consumer wrote into is replaced by a new empty one before the next step returns, so every
+        info returned is empty but for the episode ends'.
         """
         obs, rewards, dones = self._step_arrays()
         empty = self._empty_infos
-        if any(empty):
-            empty[:] = [info if not info else {} for info in empty]
+        written = self._infos_written
+        if written[0]:
+            empty[:] = [info if not info else _ReusedInfo(written) for info in empty]
+            written[0] = False
         infos = empty.copy()
         if dones.any():
             ended = dones.nonzero()[0]
