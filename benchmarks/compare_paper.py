@@ -4,7 +4,7 @@ iterations), the seeds' median, range, mean ± std, and two-sample tests (Mann-W
 folder against the first.
 
     python -m benchmarks.compare_paper benchmarks/results/paper benchmarks/results/paper_second_machine \\
-        benchmarks/results/paper_fast_path
+        benchmarks/results/paper_hot_path
 """
 
 from __future__ import annotations
