@@ -178,9 +178,18 @@ class _GroupLayout:
         self.rows = (group_of_slot.reshape(-1), np.asarray(episodes))
         self.network = policy.batched_network(table[groups])
         self.inputs = np.zeros((len(groups), n_episodes, policy.obs_dim), dtype=np.float32)
+        # Whole candidates in slot order (slot i runs episode i % K of group i // K, as a vectorised worker's chunk
+        # of equal-length episodes does): the blocks are a reshape of the slots, no scatter and gather needed.
+        order = np.arange(len(self.rows[0]))
+        self.in_slot_order = self.inputs.shape[0] * n_episodes == order.size and bool(
+            np.array_equal(self.rows[0], order // n_episodes) and np.array_equal(self.rows[1], order % n_episodes)
+        )
 
     def forward(self, features: np.ndarray) -> np.ndarray:
         """Network outputs ``(n_busy, action_dim)`` for the busy slots' features ``(n_busy, obs_dim)``."""
+        if self.in_slot_order:
+            outputs = self.network(features.reshape(self.inputs.shape))
+            return outputs.reshape(features.shape[0], -1)
         self.inputs[self.rows] = features
         return self.network(self.inputs)[self.rows]
 
