@@ -4,7 +4,9 @@ Scale-out on Ray: the in-process engine against ``RayEvaluator`` with ``--worker
 Three cases, each measured ``--repeats`` times, interleaved (in-process, Ray, in-process, Ray, ...), medians reported:
 
   * Hopper-v5 (``gymnasium[mujoco]``): VBPPE with J = 32, K = 4, MLP 11-32-32-3 tanh, init_std 0.5; in-process on a
-    ``DummyVecEnv`` of ``--hopper-envs`` Hoppers, Ray with ``--workers`` actors of ``--hopper-envs / --workers`` envs;
+    ``DummyVecEnv`` of ``--hopper-envs`` Hoppers, Ray with ``--workers`` actors of ``--hopper-envs`` envs each (as
+    many as the in-process engine steps together) and ``--chunks-per-worker`` chunks per worker (load balancing:
+    episode lengths vary);
     from the initial distribution, whose episodes last about 14 steps;
   * the same after ``--hopper-pretrain-steps`` steps of in-process training (seed 0, saved once and loaded by both
     engines, so both run the same iterations: longer episodes, as in most of a real run);
@@ -45,21 +47,24 @@ PENDULUM: dict[str, Any] = dict(policy_kwargs=dict(net_arch=[40, 40], activation
 def timed_learn(model: VBPPE, iterations: int, evaluator: Any = None) -> dict[str, float]:
     """Steps/s over ``iterations`` iterations after a warm-up one; with a Ray evaluator also its overhead."""
     model.learn(1, log_interval=None)  # warm-up: one iteration
-    overheads, walls = [], []
+    overheads, walls, outside = [], [], []
     steps = model.num_timesteps
     start = time.perf_counter()
     for _ in range(iterations):
+        begin = time.perf_counter()
         model.learn(1, reset_num_timesteps=False, log_interval=None)
         if evaluator is not None:
             timing = evaluator.last_timing
             walls.append(timing["wall"])
             overheads.append(timing["wall"] - timing["busiest_worker"])
+            outside.append(time.perf_counter() - begin - timing["wall"])  # the learner: update, learn() itself
     elapsed = time.perf_counter() - start
     result = dict(rate=(model.num_timesteps - steps) / elapsed, seconds_per_iteration=elapsed / iterations)
     result["steps_per_iteration"] = (model.num_timesteps - steps) / iterations
     if evaluator is not None:
         result["ray_overhead"] = statistics.median(overheads)
         result["evaluation_wall"] = statistics.median(walls)
+        result["learner"] = statistics.median(outside)
     return result
 
 
@@ -68,25 +73,27 @@ def measure(case: str, args: argparse.Namespace, repeats: int) -> dict[str, list
 
     results: dict[str, list[dict[str, float]]] = {"in-process": [], "ray": []}
     if case == "hopper":
-        per_worker = max(1, args.hopper_envs // args.workers)
 
         def in_process() -> VBPPE:
             return VBPPE("MlpPolicy", make_vec_env("Hopper-v5", n_envs=args.hopper_envs, seed=0), seed=0, **HOPPER)
 
-        evaluator = RayEvaluator("Hopper-v5", args.workers, envs_per_worker=per_worker)
+        evaluator = RayEvaluator(
+            "Hopper-v5", args.workers, envs_per_worker=args.hopper_envs, chunks_per_worker=args.chunks_per_worker
+        )
 
         def on_ray() -> VBPPE:
             return VBPPE("MlpPolicy", "Hopper-v5", evaluator=evaluator, seed=0, **HOPPER)
 
         iterations = args.hopper_iterations
     elif case == "hopper-trained":
-        per_worker = max(1, args.hopper_envs // args.workers)
         saved = pretrained_hopper(args)
 
         def in_process() -> VBPPE:
             return VBPPE.load(saved, env=make_vec_env("Hopper-v5", n_envs=args.hopper_envs, seed=0))
 
-        evaluator = RayEvaluator("Hopper-v5", args.workers, envs_per_worker=per_worker)
+        evaluator = RayEvaluator(
+            "Hopper-v5", args.workers, envs_per_worker=args.hopper_envs, chunks_per_worker=args.chunks_per_worker
+        )
 
         def on_ray() -> VBPPE:
             return VBPPE.load(saved, env=make_vec_env("Hopper-v5", n_envs=1, seed=0), evaluator=evaluator)
@@ -142,6 +149,7 @@ def main() -> None:
     parser.add_argument("--hopper-iterations", type=int, default=3)
     parser.add_argument("--pendulum-iterations", type=int, default=5)
     parser.add_argument("--hopper-pretrain-steps", type=int, default=300_000)
+    parser.add_argument("--chunks-per-worker", type=int, default=4, help="RayEvaluator's chunks_per_worker for Hopper")
     cases = ["hopper", "hopper-trained", "pendulum"]
     parser.add_argument("--cases", nargs="+", default=cases, choices=cases)
     parser.add_argument("--write", type=Path, default=None)
@@ -154,7 +162,9 @@ def main() -> None:
     lines = [
         "# Scale-out on Ray: in-process engine against RayEvaluator",
         "",
-        f"`python -m benchmarks.scaling --workers {args.workers} --repeats {args.repeats}` on {platform.machine()} "
+        f"`python -m benchmarks.scaling --workers {args.workers} --repeats {args.repeats} --chunks-per-worker "
+        f"{args.chunks_per_worker} --hopper-iterations {args.hopper_iterations} --hopper-pretrain-steps "
+        f"{args.hopper_pretrain_steps} --pendulum-iterations {args.pendulum_iterations}` on {platform.machine()} "
         f"({os.cpu_count()} cores), torch {th.__version__}, ray {ray.__version__}, {time.strftime('%Y-%m-%d')}; "
         "1 torch thread in the learner and in each worker; medians over the repeats (interleaved).",
         "",
@@ -180,7 +190,7 @@ def main() -> None:
         ray_runs = summary[(case, "ray")]["runs"]
         overhead = statistics.median(r["ray_overhead"] for r in ray_runs)
         wall = statistics.median(r["evaluation_wall"] for r in ray_runs)
-        update = max(0.0, statistics.median(r["seconds_per_iteration"] for r in ray_runs) - wall)
+        update = statistics.median(r["learner"] for r in ray_runs)
         episodes = HOPPER["population_size"] * HOPPER["n_eval_episodes"]
         # One worker's time per episode: the busiest worker ran episodes/workers of them in wall - overhead.
         per_episode = (wall - overhead) * args.workers / episodes
