@@ -62,3 +62,16 @@ def test_sample_efficiency_smoke(tmp_path):
     out = run(*args, "--budget", "32000", "--eval-every", "16000", "--workers", "1", "--output", str(tmp_path))
     assert "vbppe_J4_K4" in out and "ephe_rw_J4_K4_L2" in out
     assert (tmp_path / "curves.png").exists() and (tmp_path / "table.md").exists()
+
+
+def test_scaling_benchmark_smoke(tmp_path):
+    """Both Hopper cases (a tiny pretraining) and the Pendulum on 2 Ray workers: the table and the efficiency model."""
+    pytest.importorskip("ray")
+    pytest.importorskip("mujoco")
+    out = tmp_path / "scaling.md"
+    args = ["benchmarks.scaling", "--repeats", "1", "--hopper-iterations", "1", "--pendulum-iterations", "1"]
+    run(*args, "--hopper-pretrain-steps", "2000", "--write", str(out))
+    text = out.read_text()
+    for case in ("| hopper |", "| hopper-trained |", "| pendulum |"):
+        assert text.count(case) == 2, case  # in-process and Ray
+    assert "Expected efficiency for `hopper-trained`" in text and "--chunks-per-worker 4" in text
