@@ -75,3 +75,16 @@ def test_scaling_benchmark_smoke(tmp_path):
     for case in ("| hopper |", "| hopper-trained |", "| pendulum |"):
         assert text.count(case) == 2, case  # in-process and Ray
     assert "Expected efficiency for `hopper-trained`" in text and "--chunks-per-worker 4" in text
+
+
+def test_multi_seed_tuning_smoke(tmp_path):
+    """Two trials of two seeds each on a tiny budget; the study resumes (no trial added when enough are done)."""
+    pytest.importorskip("optuna")
+    pytest.importorskip("mujoco")
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    args = ["benchmarks.tune", "--env", "InvertedDoublePendulum-v5", "--trials", "2", "--steps", "300"]
+    args += ["--seeds", "101", "102", "--eval-episodes", "1", "--startup-trials", "1", "--storage", storage]
+    out = run(*args, "--study", "smoke")
+    assert out.count("seed 101:") == 2 and "best: trial" in out
+    assert (tmp_path / "smoke_trials.csv").exists()
+    assert "seed 101:" not in run(*args, "--study", "smoke")

@@ -1,0 +1,107 @@
+"""
+Hyperparameter search with several seeds per trial: the zoo's samplers, an objective that averages seeds.
+
+The zoo's ``-optimize`` trains one seed per trial, and on MuJoCo one seed says little (a Hopper setting that scored
+1360 on its tuning seed scored 293 and 235 on two others, ``results/tuning/README.md``). Here every trial trains the
+packaged entry of ``--env`` with the sampled parameters (:mod:`sb3_vbppe.zoo.samplers`, the same search space as
+``-optimize``) on each of ``--seeds`` in turn for ``--steps`` env steps, evaluates ``--eval-episodes`` deterministic
+episodes of the ensemble policy at the end (:func:`benchmarks.mujoco.evaluate`), and reports the mean over seeds. The
+running mean is reported after each seed, so the median pruner can stop a trial after its first seeds.
+
+The study lives in an Optuna database, so an interrupted search resumes with the same command (a trial cut off
+mid-way is left ``RUNNING`` and not counted); ``--trials`` is the total wanted. Use seeds other than the benchmark's
+evaluation seeds (0-4).
+
+    python -m benchmarks.tune --algo vbppe --env Hopper-v5 --trials 20 --steps 1000000 --seeds 101 102 103 \\
+        --storage sqlite:///benchmarks/results/tuning/vbppe_hopper_3seeds.db --study vbppe_hopper_3seeds
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def train_and_score(algo: str, env_id: str, params: dict[str, Any], seed: int, steps: int, episodes: int) -> float:
+    """Train the entry of ``env_id`` with ``params`` on ``seed`` for ``steps`` steps; mean return of the ensemble."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from torch import nn
+
+    from benchmarks.mujoco import evaluate, zoo_entry
+    from sb3_vbppe import EPHERW, VBPPE
+
+    entry = zoo_entry(algo, env_id)
+    entry.pop("n_timesteps", None)
+    n_envs = int(entry.pop("n_envs", 1))
+    if "policy_kwargs" in entry:
+        entry["policy_kwargs"] = eval(entry["policy_kwargs"], {"nn": nn, "dict": dict})
+    entry.update(params)
+    policy = entry.pop("policy")
+    env = make_vec_env(env_id, n_envs=n_envs, seed=seed)
+    model = {"vbppe": VBPPE, "ephe_rw": EPHERW}[algo](policy, env, seed=seed, **entry)
+    model.learn(steps)
+    mean, _ = evaluate(model, env_id, seed, env, episodes=episodes)
+    env.close()
+    return mean
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algo", choices=["vbppe", "ephe_rw"], default="vbppe")
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--trials", type=int, default=20, help="total trials wanted in the study")
+    parser.add_argument("--steps", type=int, default=1_000_000, help="env steps per seed")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[101, 102, 103])
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--startup-trials", type=int, default=5)
+    parser.add_argument("--storage", required=True, help="an Optuna storage URL, e.g. sqlite:///study.db")
+    parser.add_argument("--study", required=True)
+    parser.add_argument("--sampler-seed", type=int, default=100)
+    args = parser.parse_args()
+
+    import optuna
+
+    from sb3_vbppe.zoo.samplers import SAMPLERS
+
+    study = optuna.create_study(
+        study_name=args.study,
+        storage=args.storage,
+        load_if_exists=True,
+        direction="maximize",
+        sampler=optuna.samplers.TPESampler(n_startup_trials=args.startup_trials, seed=args.sampler_seed),
+        pruner=optuna.pruners.MedianPruner(n_startup_trials=args.startup_trials, n_warmup_steps=0),
+    )
+    from benchmarks.mujoco import zoo_entry
+
+    n_envs = int(zoo_entry(args.algo, args.env).get("n_envs", 1))
+
+    def objective(trial: optuna.Trial) -> float:
+        params = SAMPLERS[args.algo](trial, 0, n_envs, {})
+        scores = []
+        for step, seed in enumerate(args.seeds):
+            start = time.time()
+            scores.append(train_and_score(args.algo, args.env, params, seed, args.steps, args.eval_episodes))
+            print(f"trial {trial.number} seed {seed}: {scores[-1]:.1f} ({time.time() - start:.0f} s)", flush=True)
+            trial.report(float(np.mean(scores)), step)
+            if step < len(args.seeds) - 1 and trial.should_prune():
+                raise optuna.TrialPruned()
+        trial.set_user_attr("scores", scores)
+        return float(np.mean(scores))
+
+    done = sum(t.state in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED) for t in study.trials)
+    if done < args.trials:
+        study.optimize(objective, n_trials=args.trials - done)
+    frame = study.trials_dataframe()
+    path = Path(args.storage.removeprefix("sqlite:///")).with_name(f"{args.study}_trials.csv")
+    frame.to_csv(path, index=False)
+    best = study.best_trial
+    print(f"best: trial {best.number}, {best.value:.1f} ({best.user_attrs.get('scores')}), {best.params}")
+    print(f"trials written to {path}")
+
+
+if __name__ == "__main__":
+    main()
