@@ -41,8 +41,10 @@ InvertedPendulum-v5:
 
 # MuJoCo locomotion for benchmarks/mujoco.py (issue 11): ARS's linear policy with ARS-style observation
 # normalisation inside the policy, J = 16 candidates of K = 4 episodes (VBPPE's smallest K with the paper's
-# prior), n_envs = J * K / 4. Hand-set, NOT tuned yet: no -optimize study has been run for these entries (the
-# search space is sb3_vbppe/zoo/samplers.py); n_timesteps are the benchmark's equal-step budgets.
+# prior), n_envs = J * K / 4. Hand-set, NOT tuned: the studies run so far (benchmarks/results/tuning/README.md:
+# VBPPE on Hopper-v5 and HalfCheetah-v5 with the zoo's -optimize, one seed per trial, 3e5-1e6 steps, search space
+# sb3_vbppe/zoo/samplers.py) found no setting that held on other seeds, so none is applied; n_timesteps are the
+# benchmark's equal-step budgets.
 Swimmer-v5:
   n_envs: 16
   n_timesteps: !!float 2e+06
