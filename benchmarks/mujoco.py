@@ -2,7 +2,8 @@
 MuJoCo locomotion: VBPPE and EPHE-RW against sb3-contrib's ARS at equal env-step budgets, with rliable statistics.
 
 * VBPPE and EPHE-RW use their packaged zoo entries (``sb3_vbppe/zoo/hyperparams/{vbppe,ephe_rw}.yml``: LinearPolicy,
-  observation normalisation inside the policy, J = 16, K = 4; on Hopper and Walker2d ``alive_bonus_offset: -1``).
+  observation normalisation inside the policy, J = 16, K = 4; on Walker2d ``alive_bonus_offset: -1`` as ARS's,
+  not on Hopper, where it did worse in the tuning trials).
 * ARS uses the RL Zoo's own ARS hyperparameters (rl_zoo3's ``hyperparams/ars.yml``, its ``-v4`` entries for our
   ``-v5`` tasks): LinearPolicy, ``VecNormalize(norm_obs=True, norm_reward=False)`` where the zoo has it, its
   ``n_delta``, ``n_top``, ``learning_rate``, ``delta_std`` and ``alive_bonus_offset``. The zoo has no
@@ -367,10 +368,10 @@ def summary_page(out: Path, table: str) -> str:
             f"Finished runs: **{finished} of {expected}** (algorithms x tasks x seeds), {seconds / 3600:.1f} h of "
             "single-process time in all (each run's own wall time, two at a time on 2 cores).",
             "Protocol and hyperparameters: the docstring of `benchmarks/mujoco.py`; our entries are hand-set, not tuned "
-            "(`results/tuning/` records the studies so far); the Hopper-v5 and Walker2d-v5 entries of VBPPE and EPHE-RW "
-            "have `alive_bonus_offset: -1` (as the zoo's ARS entries) since 2026-12-13, and their Hopper runs made "
-            "without it are not in the table. Evaluation: 10 fresh deterministic episodes, 20 times per run; the table "
-            "uses each run's last evaluation.",
+            "(`results/tuning/` records the studies so far); unlike ARS's, our Hopper-v5 entries have no "
+            "`alive_bonus_offset` (their yml comments say why; seed-0 runs with it, not in the table: VBPPE 629.7, "
+            "EPHE-RW 153.5). Evaluation: 10 fresh deterministic episodes, 20 times per run; the table uses each run's "
+            "last evaluation.",
             "",
             table,
             "",

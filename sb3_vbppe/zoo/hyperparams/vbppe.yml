@@ -67,6 +67,10 @@ InvertedDoublePendulum-v5:
   init_std: 0.25
   normalize_observations: True
 
+# Hopper-v5 without ARS's alive_bonus_offset: -1. With it, VBPPE's tuning trials (seed 100, 1e6 steps) mostly stayed
+# below the ~1000 that a standing Hopper earns; without it they reached ~1000 (benchmarks/results/tuning/README.md).
+# The benchmark's seed-0 runs with the offset (3e6 steps, VBPPE 629.7, EPHE-RW 153.5, against 1027.5 and 406.6
+# without) agree, but an evaluation seed does not choose an entry: the tuning trials do.
 Hopper-v5:
   n_envs: 16
   n_timesteps: !!float 3e+06
@@ -77,7 +81,6 @@ Hopper-v5:
   ess_fraction: 0.5
   init_std: 0.25
   normalize_observations: True
-  alive_bonus_offset: -1  # as the RL Zoo's ARS entry: cancels the alive bonus of 1 per step in the fitness
 
 HalfCheetah-v5:
   n_envs: 16
