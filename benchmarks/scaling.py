@@ -11,7 +11,10 @@ Three cases, each measured ``--repeats`` times, interleaved (in-process, Ray, in
   * the same after ``--hopper-pretrain-steps`` steps of in-process training (seed 0, saved once and loaded by both
     engines, so both run the same iterations: longer episodes, as in most of a real run);
   * the vectorised Pendulum, the paper's settings (J = K = 26, 3-40-40-1): in-process on ``make_vec_pendulum(676)``,
-    Ray with ``--workers`` actors each stepping ``676 / --workers`` numpy pendulums (``vectorized=True``).
+    Ray with ``--workers`` actors each stepping ``676 / --workers`` numpy pendulums (``vectorized=True``);
+  * ``pendulum-large``: the same with ``--pendulum-large-population`` candidates (default 104, 4x the paper's J) of
+    K = 26 episodes, all stepped together (2704 pendulums in-process): how the cheap env scales once an iteration
+    holds enough work to pay for a second process.
 
 Env steps per second count every step of ``--iterations`` timed iterations (after one untimed warm-up iteration),
 update included. Ray's overhead per iteration is the evaluation's wall time minus the busiest worker's time spent
@@ -100,13 +103,16 @@ def measure(case: str, args: argparse.Namespace, repeats: int) -> dict[str, list
 
         iterations = args.hopper_iterations
     else:
-        evaluator = RayEvaluator("Pendulum-v1", args.workers, envs_per_worker=676 // args.workers, vectorized=True)
+        population = 26 if case == "pendulum" else args.pendulum_large_population
+        n_envs = population * 26
+        evaluator = RayEvaluator("Pendulum-v1", args.workers, envs_per_worker=n_envs // args.workers, vectorized=True)
+        settings = dict(PENDULUM, population_size=population)
 
         def in_process() -> VBPPE:
-            return VBPPE("MlpPolicy", make_vec_pendulum(676, seed=0), seed=0, **PENDULUM)
+            return VBPPE("MlpPolicy", make_vec_pendulum(n_envs, seed=0), seed=0, **settings)
 
         def on_ray() -> VBPPE:
-            return VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, seed=0, **PENDULUM)
+            return VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, seed=0, **settings)
 
         iterations = args.pendulum_iterations
     makers: dict[str, Callable[[], VBPPE]] = {"in-process": in_process, "ray": on_ray}
@@ -150,7 +156,8 @@ def main() -> None:
     parser.add_argument("--pendulum-iterations", type=int, default=5)
     parser.add_argument("--hopper-pretrain-steps", type=int, default=300_000)
     parser.add_argument("--chunks-per-worker", type=int, default=4, help="RayEvaluator's chunks_per_worker for Hopper")
-    cases = ["hopper", "hopper-trained", "pendulum"]
+    parser.add_argument("--pendulum-large-population", type=int, default=104, help="J of the pendulum-large case")
+    cases = ["hopper", "hopper-trained", "pendulum", "pendulum-large"]
     parser.add_argument("--cases", nargs="+", default=cases, choices=cases)
     parser.add_argument("--write", type=Path, default=None)
     args = parser.parse_args()
@@ -164,7 +171,8 @@ def main() -> None:
         "",
         f"`python -m benchmarks.scaling --workers {args.workers} --repeats {args.repeats} --chunks-per-worker "
         f"{args.chunks_per_worker} --hopper-iterations {args.hopper_iterations} --hopper-pretrain-steps "
-        f"{args.hopper_pretrain_steps} --pendulum-iterations {args.pendulum_iterations}` on {platform.machine()} "
+        f"{args.hopper_pretrain_steps} --pendulum-iterations {args.pendulum_iterations} --pendulum-large-population "
+        f"{args.pendulum_large_population} --cases {' '.join(args.cases)}` on {platform.machine()} "
         f"({os.cpu_count()} cores), torch {th.__version__}, ray {ray.__version__}, {time.strftime('%Y-%m-%d')}; "
         "1 torch thread in the learner and in each worker; medians over the repeats (interleaved).",
         "",

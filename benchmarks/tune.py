@@ -12,6 +12,9 @@ The study lives in an Optuna database, so an interrupted search resumes with the
 mid-way is left ``RUNNING`` and not counted); ``--trials`` is the total wanted. Use seeds other than the benchmark's
 evaluation seeds (0-4).
 
+``--enqueue-entry`` first adds the packaged entry itself as a trial (if the study has no trial with its parameters),
+never pruned, so that the study says whether tuning beat the hand-set entry on the same seeds.
+
     python -m benchmarks.tune --algo vbppe --env Hopper-v5 --trials 20 --steps 1000000 --seeds 101 102 103 \\
         --storage sqlite:///benchmarks/results/tuning/vbppe_hopper_3seeds.db --study vbppe_hopper_3seeds
 """
@@ -49,6 +52,28 @@ def train_and_score(algo: str, env_id: str, params: dict[str, Any], seed: int, s
     return mean
 
 
+def entry_params(algo: str, env_id: str) -> dict[str, Any]:
+    """The packaged entry of ``env_id`` as raw parameters of the search space (:mod:`sb3_vbppe.zoo.samplers`)."""
+    from torch import nn
+
+    from benchmarks.mujoco import zoo_entry
+    from sb3_vbppe.zoo.samplers import NET_ARCHS
+
+    entry = zoo_entry(algo, env_id)
+    kwargs = eval(entry["policy_kwargs"], {"nn": nn, "dict": dict}) if "policy_kwargs" in entry else {}
+    net_arch = [] if entry["policy"] == "LinearPolicy" else list(kwargs.get("net_arch", [40, 40]))
+    names = [name for name, layers in NET_ARCHS.items() if layers == net_arch]
+    if not names:
+        raise ValueError(f"the {env_id} entry's network {net_arch} is not in the search space {NET_ARCHS}")
+    keys = ["population_size", "n_eval_episodes", "kl_bound", "ess_fraction", "init_std"]
+    params: dict[str, Any] = {key: entry[key] for key in keys}
+    params["net_arch"] = names[0]
+    params["normalize_observations"] = bool(entry.get("normalize_observations", False))
+    if algo == "ephe_rw":
+        params["min_std"] = entry["min_std"]
+    return params
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", choices=["vbppe", "ephe_rw"], default="vbppe")
@@ -61,6 +86,7 @@ def main() -> None:
     parser.add_argument("--storage", required=True, help="an Optuna storage URL, e.g. sqlite:///study.db")
     parser.add_argument("--study", required=True)
     parser.add_argument("--sampler-seed", type=int, default=100)
+    parser.add_argument("--enqueue-entry", action="store_true", help="add the packaged entry as a trial (not pruned)")
     args = parser.parse_args()
 
     import optuna
@@ -87,11 +113,14 @@ def main() -> None:
             scores.append(train_and_score(args.algo, args.env, params, seed, args.steps, args.eval_episodes))
             print(f"trial {trial.number} seed {seed}: {scores[-1]:.1f} ({time.time() - start:.0f} s)", flush=True)
             trial.report(float(np.mean(scores)), step)
-            if step < len(args.seeds) - 1 and trial.should_prune():
+            is_entry = trial.user_attrs.get("entry", False)
+            if step < len(args.seeds) - 1 and not is_entry and trial.should_prune():
                 raise optuna.TrialPruned()
         trial.set_user_attr("scores", scores)
         return float(np.mean(scores))
 
+    if args.enqueue_entry:
+        study.enqueue_trial(entry_params(args.algo, args.env), user_attrs={"entry": True}, skip_if_exists=True)
     done = sum(t.state in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED) for t in study.trials)
     if done < args.trials:
         study.optimize(objective, n_trials=args.trials - done)

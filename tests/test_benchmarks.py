@@ -65,14 +65,14 @@ def test_sample_efficiency_smoke(tmp_path):
 
 
 def test_scaling_benchmark_smoke(tmp_path):
-    """Both Hopper cases (a tiny pretraining) and the Pendulum on 2 Ray workers: the table and the efficiency model."""
+    """Both Hopper cases (a tiny pretraining) and both Pendulum cases on 2 Ray workers: the table and the efficiency model."""
     pytest.importorskip("ray")
     pytest.importorskip("mujoco")
     out = tmp_path / "scaling.md"
     args = ["benchmarks.scaling", "--repeats", "1", "--hopper-iterations", "1", "--pendulum-iterations", "1"]
-    run(*args, "--hopper-pretrain-steps", "2000", "--write", str(out))
+    run(*args, "--hopper-pretrain-steps", "2000", "--pendulum-large-population", "4", "--write", str(out))
     text = out.read_text()
-    for case in ("| hopper |", "| hopper-trained |", "| pendulum |"):
+    for case in ("| hopper |", "| hopper-trained |", "| pendulum |", "| pendulum-large |"):
         assert text.count(case) == 2, case  # in-process and Ray
     assert "Expected efficiency for `hopper-trained`" in text and "--chunks-per-worker 4" in text
 
@@ -88,3 +88,23 @@ def test_multi_seed_tuning_smoke(tmp_path):
     assert out.count("seed 101:") == 2 and "best: trial" in out
     assert (tmp_path / "smoke_trials.csv").exists()
     assert "seed 101:" not in run(*args, "--study", "smoke")
+
+
+def test_tuning_enqueues_the_packaged_entry(tmp_path):
+    """``--enqueue-entry`` runs the hand-set entry itself as the study's first trial, once."""
+    optuna = pytest.importorskip("optuna")
+    pytest.importorskip("mujoco")
+    from benchmarks.tune import entry_params
+
+    expected = {"population_size": 16, "n_eval_episodes": 4, "kl_bound": 0.5, "ess_fraction": 0.5, "init_std": 0.25}
+    assert entry_params("vbppe", "InvertedDoublePendulum-v5") == dict(
+        expected, net_arch="linear", normalize_observations=True
+    )
+    assert entry_params("ephe_rw", "Hopper-v5")["min_std"] == 1e-3
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    args = ["benchmarks.tune", "--env", "InvertedDoublePendulum-v5", "--trials", "1", "--steps", "300"]
+    args += ["--seeds", "101", "--eval-episodes", "1", "--storage", storage, "--study", "entry", "--enqueue-entry"]
+    run(*args)
+    trials = optuna.load_study(study_name="entry", storage=storage).trials
+    assert len(trials) == 1 and trials[0].user_attrs["entry"] is True
+    assert trials[0].params == entry_params("vbppe", "InvertedDoublePendulum-v5")
