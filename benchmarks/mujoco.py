@@ -1,9 +1,10 @@
 """
 MuJoCo locomotion: VBPPE and EPHE-RW against sb3-contrib's ARS at equal env-step budgets, with rliable statistics.
 
-* VBPPE and EPHE-RW use their packaged zoo entries (``sb3_vbppe/zoo/hyperparams/{vbppe,ephe_rw}.yml``: LinearPolicy,
-  observation normalisation inside the policy, J = 16, K = 4; on Walker2d ``alive_bonus_offset: -1`` as ARS's,
-  not on Hopper, where it did worse in the tuning trials).
+* VBPPE and EPHE-RW use their packaged zoo entries (``sb3_vbppe/zoo/hyperparams/{vbppe,ephe_rw}.yml``: hand-set
+  LinearPolicy, observation normalisation inside the policy, J = 16, K = 4; on Walker2d ``alive_bonus_offset: -1``
+  as ARS's, not on Hopper, where it did worse in the tuning trials), except VBPPE on InvertedDoublePendulum-v5,
+  whose entry is tuned (MLP [16], no normalisation, J = 42, K = 15; the yml comment gives the study).
 * ARS uses the RL Zoo's own ARS hyperparameters (rl_zoo3's ``hyperparams/ars.yml``, its ``-v4`` entries for our
   ``-v5`` tasks): LinearPolicy, ``VecNormalize(norm_obs=True, norm_reward=False)`` where the zoo has it, its
   ``n_delta``, ``n_top``, ``learning_rate``, ``delta_std`` and ``alive_bonus_offset``. The zoo has no

@@ -41,10 +41,10 @@ InvertedPendulum-v5:
 
 # MuJoCo locomotion for benchmarks/mujoco.py (issue 11): ARS's linear policy with ARS-style observation
 # normalisation inside the policy, J = 16 candidates of K = 4 episodes (VBPPE's smallest K with the paper's
-# prior), n_envs = J * K / 4. Hand-set, NOT tuned: the studies run so far (benchmarks/results/tuning/README.md:
-# VBPPE on Hopper-v5 and HalfCheetah-v5 with the zoo's -optimize, one seed per trial, 3e5-1e6 steps, search space
-# sb3_vbppe/zoo/samplers.py) found no setting that held on other seeds, so none is applied; n_timesteps are the
-# benchmark's equal-step budgets.
+# prior), n_envs = J * K / 4. Hand-set, NOT tuned, except InvertedDoublePendulum-v5 (below): the studies of
+# Hopper-v5 and HalfCheetah-v5 (benchmarks/results/tuning/README.md: the zoo's -optimize, one seed per trial,
+# 3e5-1e6 steps, search space sb3_vbppe/zoo/samplers.py) found no setting that held on other seeds, so none is
+# applied; n_timesteps are the benchmark's equal-step budgets.
 Swimmer-v5:
   n_envs: 16
   n_timesteps: !!float 2e+06
@@ -56,16 +56,23 @@ Swimmer-v5:
   init_std: 0.25
   normalize_observations: True
 
+# InvertedDoublePendulum-v5: TUNED, trial 20 of the study vbppe_idp_3seeds (benchmarks/results/tuning/README.md):
+# python -m benchmarks.tune, 23 trials of the benchmark's 1e6 steps on each of seeds 101, 102, 103 (not the evaluation
+# seeds 0-4), TPE over the search space of sb3_vbppe/zoo/samplers.py (J 16-64, K 4-32, KL bound 0.05-2, ESS fraction
+# 0.1-0.9, init_std 0.1-2, linear / [16] / [32, 32] / [40, 40], normalisation on or off). Mean of its 3 seeds 5523.1
+# (9345.5, 5404.2, 1819.5), against 3252.4 (207.8, 9333.3, 216.2) for the hand-set entry it replaces (linear,
+# normalised, J = 16, K = 4, KL 0.5, ESS 0.5, init_std 0.25), scored in the same study (--enqueue-entry).
 InvertedDoublePendulum-v5:
   n_envs: 16
   n_timesteps: !!float 1e+06
-  policy: 'LinearPolicy'
-  population_size: 16
-  n_eval_episodes: 4
-  kl_bound: 0.5
-  ess_fraction: 0.5
-  init_std: 0.25
-  normalize_observations: True
+  policy: 'MlpPolicy'
+  population_size: 42
+  n_eval_episodes: 15
+  kl_bound: 0.9313
+  ess_fraction: 0.3491
+  init_std: 0.2227
+  normalize_observations: False
+  policy_kwargs: "dict(net_arch=[16], activation_fn=nn.Tanh)"
 
 # Hopper-v5 without ARS's alive_bonus_offset: -1. With it, VBPPE's tuning trials (seed 100, 1e6 steps) mostly stayed
 # below the ~1000 that a standing Hopper earns; without it they reached ~1000 (benchmarks/results/tuning/README.md).
