@@ -16,6 +16,14 @@ MuJoCo locomotion: VBPPE and EPHE-RW against sb3-contrib's ARS at equal env-step
   the ensemble u* and with the mean-parameter policy, ARS with its policy (under the training ``VecNormalize``
   statistics, frozen).
 
+``--ray-workers N`` runs VBPPE's and EPHE-RW's episodes on a :class:`~sb3_vbppe.distributed.RayEvaluator` of ``N``
+workers (the entry's ``n_envs`` shared between them, 4 chunks per worker), on a local Ray instance started by each run,
+or on the cluster at ``--ray-address`` (e.g. ``auto`` after ``ray start``; needed when ``--workers`` runs several runs
+at once, so that they share one cluster). sb3-contrib's ARS has no Ray path and runs in-process. On Ray a seed's run
+is the same for any ``N`` (every episode is reset from its own seed), but not the in-process run of that seed, whose
+VecEnv is seeded once per iteration: the same algorithm, another random stream, so keep such runs in their own
+``--output`` folder if they are to be compared bit for bit.
+
 Each (algorithm, task, seed) writes ``runs/<algo>_<task>_seed<s>.csv`` when it finishes; a rerun skips what exists.
 Runs are interleaved (seed 0 of every algorithm and task first) so that an interrupted sweep has balanced seeds.
 
@@ -23,12 +31,14 @@ Runs are interleaved (seed 0 of every algorithm and task first) so that an inter
     python -m benchmarks.mujoco --workers 2              # all runs, then the report
     python -m benchmarks.mujoco --report-only           # table and figures from the runs there
     python -m benchmarks.mujoco --smoke                 # a few thousand steps of everything (CI)
+    RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 python -m benchmarks.mujoco --workers 1 --ray-workers 2 --output ray_runs
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -78,8 +88,12 @@ def zoo_entry(algo: str, task: str) -> dict[str, Any]:
     return dict(yaml.safe_load(hyperparams_file(algo).read_text())[task])
 
 
-def build(algo: str, task: str, seed: int) -> tuple[Any, Any]:
-    """The model and its training VecEnv (a VecNormalize for ARS where the zoo has it)."""
+def build(algo: str, task: str, seed: int, ray_workers: int = 0, ray_address: str | None = None) -> tuple[Any, Any]:
+    """
+    The model and its training VecEnv (a VecNormalize for ARS where the zoo has it). With ``ray_workers > 0`` VBPPE
+    and EPHE-RW get a :class:`~sb3_vbppe.distributed.RayEvaluator` of that many workers sharing the entry's
+    ``n_envs``, and a one-env VecEnv for their spaces and ``predict``.
+    """
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
     from torch import nn
@@ -100,6 +114,20 @@ def build(algo: str, task: str, seed: int) -> tuple[Any, Any]:
         return ARS(policy, env, seed=seed, **params), env
     from sb3_vbppe import EPHERW, VBPPE
 
+    if ray_workers > 0:
+        from sb3_vbppe.distributed import RayEvaluator
+
+        env.close()
+        env = make_vec_env(task, n_envs=1, seed=seed)
+        local = dict(include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+        params["evaluator"] = RayEvaluator(
+            task,
+            ray_workers,
+            envs_per_worker=-(-n_envs // ray_workers),
+            chunks_per_worker=4,
+            address=ray_address,
+            init_kwargs=None if ray_address is not None else local,
+        )
     return {"vbppe": VBPPE, "ephe_rw": EPHERW}[algo](policy, env, seed=seed, **params), env
 
 
@@ -132,14 +160,14 @@ def evaluate(
     return float(np.mean(returns)), float(np.std(returns))
 
 
-def run_one(job: tuple[str, str, int, int, int, int, Path]) -> str:
+def run_one(job: tuple[str, str, int, int, int, int, Path, int, str | None]) -> str:
     """Train one (algorithm, task, seed) with evaluations; write its CSV."""
-    algo, task, seed, budget, eval_every, episodes, out = job
+    algo, task, seed, budget, eval_every, episodes, out, ray_workers, ray_address = job
     import torch as th
     from stable_baselines3.common.callbacks import BaseCallback
 
     th.set_num_threads(1)
-    model, env = build(algo, task, seed)
+    model, env = build(algo, task, seed, ray_workers if algo != "ars" else 0, ray_address)
     rows: list[dict[str, Any]] = []
     start = time.time()
     next_eval = [0]
@@ -170,6 +198,8 @@ def run_one(job: tuple[str, str, int, int, int, int, Path]) -> str:
 
     model.learn(budget, callback=Evaluate())
     record()
+    if getattr(model, "evaluator", None) is not None and hasattr(model.evaluator, "close"):
+        model.evaluator.close()  # the Ray actors; the local Ray instance stays for the process's next run
     path = out / "runs" / f"{algo}_{task}_seed{seed}.csv"
     path.parent.mkdir(parents=True, exist_ok=True)
     write_rows(path, COLUMNS, rows)
@@ -330,13 +360,23 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=RESULTS)
     parser.add_argument("--report-only", action="store_true")
     parser.add_argument("--smoke", action="store_true", help="2,000 steps per run, 1 seed, 2 evaluations of 1 episode")
+    parser.add_argument("--ray-workers", type=int, default=0, help="VBPPE/EPHE-RW episodes on this many Ray workers")
+    parser.add_argument("--ray-address", default=None, help="the Ray cluster to use (default: a local instance)")
     args = parser.parse_args()
+    if args.workers < 1:
+        parser.error(f"--workers must be >= 1, got {args.workers}")
+    if args.ray_workers < 0:
+        parser.error(f"--ray-workers must be >= 0 (0: in-process), got {args.ray_workers}")
+    if args.ray_workers > 0 and args.workers > 1 and args.ray_address is None:
+        parser.error("--ray-workers with --workers > 1 needs --ray-address: each run process would start its own Ray")
+    os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # loopback only (inherited by the runs)
     out = args.output
     if not args.report_only:
         budget_of = (lambda task: 2_000) if args.smoke else (lambda task: TASKS[task])
         points, episodes = (2, 1) if args.smoke else (EVAL_POINTS, EVAL_EPISODES)
+        ray = (args.ray_workers, args.ray_address)
         jobs = [
-            (algo, task, seed, budget_of(task), max(budget_of(task) // points, 1), episodes, out)
+            (algo, task, seed, budget_of(task), max(budget_of(task) // points, 1), episodes, out, *ray)
             for seed in range(1 if args.smoke else args.seeds)
             for task in args.tasks
             for algo in args.algos

@@ -1,5 +1,6 @@
 """The benchmark scripts run and write what they promise (tiny budgets)."""
 
+import csv
 import subprocess
 import sys
 from pathlib import Path
@@ -62,6 +63,29 @@ def test_sample_efficiency_smoke(tmp_path):
     out = run(*args, "--budget", "32000", "--eval-every", "16000", "--workers", "1", "--output", str(tmp_path))
     assert "vbppe_J4_K4" in out and "ephe_rw_J4_K4_L2" in out
     assert (tmp_path / "curves.png").exists() and (tmp_path / "table.md").exists()
+
+
+def test_mujoco_benchmark_on_ray_is_the_same_for_any_number_of_workers(tmp_path):
+    """``--ray-workers``: VBPPE's smoke run on 1 and on 2 Ray workers gives the same evaluations; bad flags fail early."""
+    pytest.importorskip("mujoco")
+    pytest.importorskip("rliable")
+    pytest.importorskip("ray")
+    pytest.importorskip("rl_zoo3")
+    columns = {}
+    for n in (1, 2):
+        args = ["benchmarks.mujoco", "--smoke", "--workers", "1", "--algos", "vbppe", "--tasks", "Swimmer-v5"]
+        run(*args, "--ray-workers", str(n), "--output", str(tmp_path / f"ray{n}"))
+        with open(tmp_path / f"ray{n}" / "runs" / "vbppe_Swimmer-v5_seed0.csv") as file:
+            rows = list(csv.DictReader(file))
+        columns[n] = [(r["timesteps"], r["eval_return"], r["eval_mean_policy"]) for r in rows]
+    assert len(columns[1]) == 2 and columns[1] == columns[2]
+    bad = subprocess.run(
+        [sys.executable, "-m", "benchmarks.mujoco", "--workers", "2", "--ray-workers", "2"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode != 0 and "--ray-address" in bad.stderr
 
 
 def test_scaling_benchmark_smoke(tmp_path):
