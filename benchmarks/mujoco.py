@@ -398,6 +398,9 @@ def summary_page(out: Path, table: str) -> str:
     finished = sum(len(seeds) for seeds in runs.values())
     seconds = sum(float(d["wall_seconds"][-1]) for seeds in runs.values() for d in seeds)
     expected = len(ALGOS) * len(TASKS) * SEEDS
+    minutes = {key: [float(d["wall_seconds"][-1]) / 60 for d in seeds] for key, seeds in runs.items() if seeds}
+    slowest = sorted(minutes, key=lambda key: -float(np.median(minutes[key])))[:2]
+    longest = ", ".join(f"{a} on {t} ({min(minutes[a, t]):.0f}-{max(minutes[a, t]):.0f} min)" for a, t in slowest)
     return "\n".join(
         [
             "# MuJoCo locomotion: VBPPE and EPHE-RW against ARS (issue 11)",
@@ -406,13 +409,17 @@ def summary_page(out: Path, table: str) -> str:
             "`python -m benchmarks.mujoco --report-only` for this page.",
             f"Machine: {platform.platform()}, {platform.machine()}, Python {platform.python_version()}; "
             f"page written {time.strftime('%Y-%m-%d %H:%M')}.",
-            f"Finished runs: **{finished} of {expected}** (algorithms x tasks x seeds), {seconds / 3600:.1f} h of "
-            "single-process time in all (each run's own wall time, two at a time on 2 cores).",
-            "Protocol and hyperparameters: the docstring of `benchmarks/mujoco.py`; our entries are hand-set, not tuned "
-            "(`results/tuning/` records the studies so far); unlike ARS's, our Hopper-v5 entries have no "
-            "`alive_bonus_offset` (their yml comments say why; seed-0 runs with it, not in the table: VBPPE 629.7, "
-            "EPHE-RW 153.5). Evaluation: 10 fresh deterministic episodes, 20 times per run; the table uses each run's "
-            "last evaluation.",
+            f"Finished runs: **{finished} of {expected}** (algorithms x tasks x seeds {', '.join(map(str, range(SEEDS)))}; "
+            "the table's seeds column says where fewer finished), "
+            f"{seconds / 3600:.1f} h of single-process time in all (each run's own wall time), so about "
+            f"{seconds / 3600 / 2:.1f} h of wall-clock time for the whole command with `--workers 2` on this 2-core "
+            f"machine. Longest runs: {longest}.",
+            "Protocol and hyperparameters: the docstring of `benchmarks/mujoco.py`. Our entries are hand-set, except "
+            "VBPPE's InvertedDoublePendulum-v5 entry, tuned by a 3-seed study (`results/tuning/README.md`; its "
+            "hand-set predecessor scored IQM 3300.3 [223.6, 9041.1] on the same 5 seeds). Unlike ARS's, our "
+            "Hopper-v5 entries have no `alive_bonus_offset` (their yml comments say why; seed-0 runs with it, not in "
+            "the table: VBPPE 629.7, EPHE-RW 153.5). Evaluation: 10 fresh deterministic episodes, 20 times per run; "
+            "the table uses each run's last evaluation.",
             "",
             table,
             "",
