@@ -294,7 +294,14 @@ def report(out: Path, random_episodes: int = 100) -> str:
         scores = {algo: normalised(algo) for algo in ALGOS}
         aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])  # noqa: E731
         point, ci = rly.get_interval_estimates(scores, aggregate, reps=2000)
-        lines += ["", f"Aggregate over {', '.join(common)} ({n_seeds} seeds each), normalised scores:", ""]
+        references = ", ".join(f"{t} {REFERENCE_SCORES[t]:g}" for t in common)
+        lines += [
+            "",
+            f"Aggregate over {', '.join(common)} (the first {n_seeds} seeds of each), scores normalised per task as "
+            f"`(score - random) / (reference - random)` with the random-policy scores below and the references "
+            f"{references} (the zoo's ARS table; for InvertedDoublePendulum its largest possible return):",
+            "",
+        ]
         lines += ["| algorithm | IQM [95% CI] | mean [95% CI] |", "|---|---:|---:|"]
         for algo in ALGOS:
             lines.append(
@@ -306,13 +313,14 @@ def report(out: Path, random_episodes: int = 100) -> str:
     return "\n".join(lines)
 
 
-def figures(runs: dict, scores: dict[str, np.ndarray], random: dict[str, float], out: Path) -> None:
+def performance_profile_figure(scores: dict[str, np.ndarray]) -> Any:
+    """rliable's performance profile of the normalised ``scores`` (algorithm -> ``(seeds, tasks)``), with a legend."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from rliable import library as rly
-    from rliable import metrics, plot_utils
+    from rliable import plot_utils
 
     thresholds = np.linspace(0.0, 1.5, 61)
     profiles, profile_cis = rly.create_performance_profile(scores, thresholds)
@@ -320,8 +328,20 @@ def figures(runs: dict, scores: dict[str, np.ndarray], random: dict[str, float],
     plot_utils.plot_performance_profiles(
         profiles, thresholds, performance_profile_cis=profile_cis, ax=ax, xlabel=r"normalised score $\tau$"
     )
-    ax.legend(list(scores))
+    ax.legend()  # the profile lines carry their algorithm's label; the CI bands have none
     fig.tight_layout()
+    return fig
+
+
+def figures(runs: dict, scores: dict[str, np.ndarray], random: dict[str, float], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rliable import library as rly
+    from rliable import metrics
+
+    fig = performance_profile_figure(scores)
     fig.savefig(out / "performance_profile.png", dpi=100)
     plt.close(fig)
 

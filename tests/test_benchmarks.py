@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -132,3 +133,23 @@ def test_tuning_enqueues_the_packaged_entry(tmp_path):
     trials = optuna.load_study(study_name="entry", storage=storage).trials
     assert len(trials) == 1 and trials[0].user_attrs["entry"] is True
     assert trials[0].params == entry_params("vbppe", "InvertedDoublePendulum-v5")
+
+
+def test_performance_profile_legend_names_each_line():
+    """Each legend entry of the performance profile has its own algorithm's line colour (the bands have no entry)."""
+    pytest.importorskip("rliable")
+    import matplotlib.pyplot as plt
+
+    from benchmarks.mujoco import performance_profile_figure
+
+    rng = np.random.default_rng(0)
+    scores = {name: rng.uniform(low, low + 0.3, size=(5, 3)) for name, low in [("a", 0.0), ("b", 0.5), ("c", 1.0)]}
+    fig = performance_profile_figure(scores)
+    ax = fig.axes[0]
+    legend = ax.get_legend()
+    labels = [text.get_text() for text in legend.get_texts()]
+    colours = {line.get_label(): line.get_color() for line in ax.get_lines()}
+    assert labels == ["a", "b", "c"]
+    for label, handle in zip(labels, legend.legend_handles, strict=True):
+        assert handle.get_color() == colours[label]
+    plt.close(fig)
