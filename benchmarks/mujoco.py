@@ -74,18 +74,26 @@ COLUMNS = ["timesteps", "eval_return", "eval_std", "eval_mean_policy", "wall_sec
 
 
 def zoo_entry(algo: str, task: str) -> dict[str, Any]:
-    """The hyperparameters of ``algo`` for ``task``: ours from the packaged files, ARS's from rl_zoo3's."""
+    """
+    The hyperparameters of ``algo`` for ``task``: ours from the packaged files, ARS's from rl_zoo3's; a
+    ``policy_kwargs`` string is evaluated as the zoo does (with ``nn`` and ``dict``).
+    """
     import yaml
+    from torch import nn
 
     if algo == "ars":
         import rl_zoo3
 
         path = Path(rl_zoo3.__file__).parent / "hyperparams" / "ars.yml"
         entries = yaml.safe_load(path.read_text())
-        return dict(entries.get(task.replace("-v5", "-v4"), entries[ARS_FALLBACK]))
-    from sb3_vbppe.zoo import hyperparams_file
+        entry = dict(entries.get(task.replace("-v5", "-v4"), entries[ARS_FALLBACK]))
+    else:
+        from sb3_vbppe.zoo import hyperparams_file
 
-    return dict(yaml.safe_load(hyperparams_file(algo).read_text())[task])
+        entry = dict(yaml.safe_load(hyperparams_file(algo).read_text())[task])
+    if isinstance(entry.get("policy_kwargs"), str):
+        entry["policy_kwargs"] = eval(entry["policy_kwargs"], {"nn": nn, "dict": dict})
+    return entry
 
 
 def build(algo: str, task: str, seed: int, ray_workers: int = 0, ray_address: str | None = None) -> tuple[Any, Any]:
@@ -96,15 +104,12 @@ def build(algo: str, task: str, seed: int, ray_workers: int = 0, ray_address: st
     """
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
-    from torch import nn
 
     params = zoo_entry(algo, task)
     params.pop("n_timesteps", None)
     n_envs = int(params.pop("n_envs", 1))
     normalize = params.pop("normalize", None)
     policy = params.pop("policy")
-    if "policy_kwargs" in params:
-        params["policy_kwargs"] = eval(params["policy_kwargs"], {"nn": nn, "dict": dict})
     env = make_vec_env(task, n_envs=n_envs, seed=seed)
     if normalize:
         env = VecNormalize(env, **eval(normalize, {"dict": dict}))
@@ -198,7 +203,7 @@ def run_one(job: tuple[str, str, int, int, int, int, Path, int, str | None]) -> 
 
     model.learn(budget, callback=Evaluate())
     record()
-    if getattr(model, "evaluator", None) is not None and hasattr(model.evaluator, "close"):
+    if getattr(model, "evaluator", None) is not None:  # ARS has none
         model.evaluator.close()  # the Ray actors; the local Ray instance stays for the process's next run
     path = out / "runs" / f"{algo}_{task}_seed{seed}.csv"
     path.parent.mkdir(parents=True, exist_ok=True)

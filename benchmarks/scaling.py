@@ -1,7 +1,7 @@
 """
 Scale-out on Ray: the in-process engine against ``RayEvaluator`` with ``--workers`` workers, side by side in one run.
 
-Three cases, each measured ``--repeats`` times, interleaved (in-process, Ray, in-process, Ray, ...), medians reported:
+Four cases, each measured ``--repeats`` times, interleaved (in-process, Ray, in-process, Ray, ...), medians reported:
 
   * Hopper-v5 (``gymnasium[mujoco]``): VBPPE with J = 32, K = 4, MLP 11-32-32-3 tanh, init_std 0.5; in-process on a
     ``DummyVecEnv`` of ``--hopper-envs`` Hoppers, Ray with ``--workers`` actors of ``--hopper-envs`` envs each (as

@@ -32,7 +32,6 @@ import numpy as np
 def train_and_score(algo: str, env_id: str, params: dict[str, Any], seed: int, steps: int, episodes: int) -> float:
     """Train the entry of ``env_id`` with ``params`` on ``seed`` for ``steps`` steps; mean return of the ensemble."""
     from stable_baselines3.common.env_util import make_vec_env
-    from torch import nn
 
     from benchmarks.mujoco import evaluate, zoo_entry
     from sb3_vbppe import EPHERW, VBPPE
@@ -40,8 +39,6 @@ def train_and_score(algo: str, env_id: str, params: dict[str, Any], seed: int, s
     entry = zoo_entry(algo, env_id)
     entry.pop("n_timesteps", None)
     n_envs = int(entry.pop("n_envs", 1))
-    if "policy_kwargs" in entry:
-        entry["policy_kwargs"] = eval(entry["policy_kwargs"], {"nn": nn, "dict": dict})
     entry.update(params)
     policy = entry.pop("policy")
     env = make_vec_env(env_id, n_envs=n_envs, seed=seed)
@@ -54,13 +51,12 @@ def train_and_score(algo: str, env_id: str, params: dict[str, Any], seed: int, s
 
 def entry_params(algo: str, env_id: str) -> dict[str, Any]:
     """The packaged entry of ``env_id`` as raw parameters of the search space (:mod:`sb3_vbppe.zoo.samplers`)."""
-    from torch import nn
 
     from benchmarks.mujoco import zoo_entry
     from sb3_vbppe.zoo.samplers import NET_ARCHS
 
     entry = zoo_entry(algo, env_id)
-    kwargs = eval(entry["policy_kwargs"], {"nn": nn, "dict": dict}) if "policy_kwargs" in entry else {}
+    kwargs = entry.get("policy_kwargs", {})
     net_arch = [] if entry["policy"] == "LinearPolicy" else list(kwargs.get("net_arch", [40, 40]))
     names = [name for name, layers in NET_ARCHS.items() if layers == net_arch]
     if not names:
