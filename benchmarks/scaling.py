@@ -18,7 +18,9 @@ Four cases, each measured ``--repeats`` times, interleaved (in-process, Ray, in-
 
 Env steps per second count every step of ``--iterations`` timed iterations (after one untimed warm-up iteration),
 update included. Ray's overhead per iteration is the evaluation's wall time minus the busiest worker's time spent
-running episodes (serialisation, scheduling, the object store, result collection). Then the efficiency expected at 8,
+running episodes (serialisation, scheduling, the object store, result collection); the busiest worker's time and the
+learner's (everything outside the evaluation: the update, ``learn()`` itself) are reported beside it, medians per
+iteration. Then the efficiency expected at 8,
 64 and 512 workers, from the measured per-iteration costs (see ``expected_efficiency``).
 
     pip install -e ".[ray,mujoco]"
@@ -176,8 +178,9 @@ def main() -> None:
         f"({os.cpu_count()} cores), torch {th.__version__}, ray {ray.__version__}, {time.strftime('%Y-%m-%d')}; "
         "1 torch thread in the learner and in each worker; medians over the repeats (interleaved).",
         "",
-        "| case | engine | env-steps/s | s per iteration | steps per iteration | Ray overhead per iteration | ratio |",
-        "|---|---|---:|---:|---:|---:|---:|",
+        "| case | engine | env-steps/s | s per iteration | steps per iteration | Ray overhead per iteration | busiest "
+        "worker per iteration | learner per iteration | ratio |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     summary = {}
     for case in args.cases:
@@ -187,9 +190,14 @@ def main() -> None:
             rate = statistics.median(r["rate"] for r in runs)
             seconds = statistics.median(r["seconds_per_iteration"] for r in runs)
             steps = statistics.median(r["steps_per_iteration"] for r in runs)
-            overhead = f"{statistics.median(r['ray_overhead'] for r in runs) * 1e3:.1f} ms" if name == "ray" else ""
+            overhead = busiest = learner = ""
+            if name == "ray":
+                overhead = f"{statistics.median(r['ray_overhead'] for r in runs) * 1e3:.1f} ms"
+                busiest = f"{statistics.median(r['evaluation_wall'] - r['ray_overhead'] for r in runs) * 1e3:.1f} ms"
+                learner = f"{statistics.median(r['learner'] for r in runs) * 1e3:.1f} ms"
             engine = name if name == "in-process" else f"RayEvaluator, {args.workers} workers"
-            lines.append(f"| {case} | {engine} | {rate:.3g} | {seconds:.3f} | {steps:.0f} | {overhead} | {rate / base:.2f} |")
+            cells = f"{rate:.3g} | {seconds:.3f} | {steps:.0f} | {overhead} | {busiest} | {learner} | {rate / base:.2f}"
+            lines.append(f"| {case} | {engine} | {cells} |")
             summary[(case, name)] = dict(rate=rate, seconds=seconds, steps=steps, runs=runs)
         print("\n".join(lines[-2:]), flush=True)
     for case in ("hopper", "hopper-trained"):
