@@ -96,16 +96,24 @@ def zoo_entry(algo: str, task: str) -> dict[str, Any]:
     return entry
 
 
-def build(algo: str, task: str, seed: int, ray_workers: int = 0, ray_address: str | None = None) -> tuple[Any, Any]:
+def build(
+    algo: str,
+    task: str,
+    seed: int,
+    ray_workers: int = 0,
+    ray_address: str | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> tuple[Any, Any]:
     """
-    The model and its training VecEnv (a VecNormalize for ARS where the zoo has it). With ``ray_workers > 0`` VBPPE
-    and EPHE-RW get a :class:`~sb3_vbppe.distributed.RayEvaluator` of that many workers sharing the entry's
-    ``n_envs``, and a one-env VecEnv for their spaces and ``predict``.
+    The model and its training VecEnv (a VecNormalize for ARS where the zoo has it), from the entry of ``task`` with
+    ``overrides`` (e.g. a tuning trial's parameters) applied. With ``ray_workers > 0`` VBPPE and EPHE-RW get a
+    :class:`~sb3_vbppe.distributed.RayEvaluator` of that many workers sharing the entry's ``n_envs``, and a one-env
+    VecEnv for their spaces and ``predict``.
     """
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    params = zoo_entry(algo, task)
+    params = {**zoo_entry(algo, task), **(overrides or {})}
     params.pop("n_timesteps", None)
     n_envs = int(params.pop("n_envs", 1))
     normalize = params.pop("normalize", None)

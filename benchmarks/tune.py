@@ -31,18 +31,9 @@ import numpy as np
 
 def train_and_score(algo: str, env_id: str, params: dict[str, Any], seed: int, steps: int, episodes: int) -> float:
     """Train the entry of ``env_id`` with ``params`` on ``seed`` for ``steps`` steps; mean return of the ensemble."""
-    from stable_baselines3.common.env_util import make_vec_env
+    from benchmarks.mujoco import build, evaluate
 
-    from benchmarks.mujoco import evaluate, zoo_entry
-    from sb3_vbppe import EPHERW, VBPPE
-
-    entry = zoo_entry(algo, env_id)
-    entry.pop("n_timesteps", None)
-    n_envs = int(entry.pop("n_envs", 1))
-    entry.update(params)
-    policy = entry.pop("policy")
-    env = make_vec_env(env_id, n_envs=n_envs, seed=seed)
-    model = {"vbppe": VBPPE, "ephe_rw": EPHERW}[algo](policy, env, seed=seed, **entry)
+    model, env = build(algo, env_id, seed, overrides=params)
     model.learn(steps)
     mean, _ = evaluate(model, env_id, seed, env, episodes=episodes)
     env.close()
@@ -51,7 +42,6 @@ def train_and_score(algo: str, env_id: str, params: dict[str, Any], seed: int, s
 
 def entry_params(algo: str, env_id: str) -> dict[str, Any]:
     """The packaged entry of ``env_id`` as raw parameters of the search space (:mod:`sb3_vbppe.zoo.samplers`)."""
-
     from benchmarks.mujoco import zoo_entry
     from sb3_vbppe.zoo.samplers import NET_ARCHS
 
