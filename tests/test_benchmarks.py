@@ -85,6 +85,7 @@ def test_mujoco_benchmark_on_ray_is_the_same_for_any_number_of_workers(tmp_path)
         cwd=ROOT,
         capture_output=True,
         text=True,
+        timeout=120,
     )
     assert bad.returncode != 0 and "--ray-address" in bad.stderr
 
