@@ -84,6 +84,25 @@ def test_job_returns_do_not_depend_on_slots_or_chunks(env_id, vectorized):
         assert len(set(outcomes[0][1])) > 1  # unequal episode lengths were scheduled
 
 
+def test_a_chunk_needs_only_its_own_candidates_rows():
+    """The worker given only rows first..last of the table (as RayEvaluator sends them) answers as with all of them."""
+    from sb3_vbppe.distributed.ray_evaluator import RolloutWorker
+
+    env = gym.make("Pendulum-v1")
+    policy = ParameterPolicy(env.observation_space, env.action_space, net_arch=[16], ensemble_size=0)
+    kwargs = policy._get_constructor_parameters()
+    n_episodes = 4
+    candidates = 0.5 * th.randn(6, policy.n_params, generator=th.Generator().manual_seed(2)).numpy().astype(np.float32)
+    seeds = job_seeds(5, 24)
+    jobs = np.arange(6, 19)  # candidates 1..4, the first and last only in part
+    worker = RolloutWorker("Pendulum-v1", 3, vectorized=False)
+    full = worker.run(ParameterPolicy, kwargs, candidates, jobs, n_episodes, seeds[jobs])
+    rows = worker.run(ParameterPolicy, kwargs, candidates[1:5], jobs, n_episodes, seeds[jobs], None, 1)
+    np.testing.assert_array_equal(rows.jobs, jobs)
+    np.testing.assert_array_equal(rows.returns, full.returns)
+    np.testing.assert_array_equal(rows.lengths, full.lengths)
+
+
 def test_job_matches_a_plain_gymnasium_episode():
     """A job is exactly one episode from reset(seed) with the candidate's network (the reference: make_network)."""
     env = gym.make("Pendulum-v1")

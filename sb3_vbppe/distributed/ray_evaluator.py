@@ -2,10 +2,12 @@
 :class:`RayEvaluator`: an iteration's episodes on Ray actors, one message each way per chunk of jobs.
 
 Each worker is a Ray actor that builds its envs once (:func:`~sb3_vbppe.distributed.jobs.make_slots`). Per iteration
-the learner puts the candidates ``(J, D)`` into Ray's object store once, splits the ``J * K`` jobs into contiguous
-chunks (``chunks_per_worker`` per worker; 1 = one round trip per worker per iteration) and hands a chunk to each
-worker, the next chunk to whichever worker answers first. A worker runs its chunk with the batched forward
-(:func:`~sb3_vbppe.distributed.jobs.run_jobs`) and answers with one :class:`~sb3_vbppe.distributed.jobs.ChunkResult`.
+the learner splits the ``J * K`` jobs into contiguous chunks (``chunks_per_worker`` per worker; 1 = one round trip per
+worker per iteration) and hands a chunk to each worker, the next chunk to whichever worker answers first. A chunk
+carries only the rows of the candidates ``(J, D)`` its jobs use, so each row travels once, to the worker that runs it
+(not the whole table to every node), and a small chunk's rows go inline with the call instead of through Ray's object
+store. A worker runs its chunk with the batched forward (:func:`~sb3_vbppe.distributed.jobs.run_jobs`) and answers with
+one :class:`~sb3_vbppe.distributed.jobs.ChunkResult`.
 
 Faults are Ray's business: actors are created with ``max_restarts`` and ``max_task_retries``, so a worker process
 that dies mid-chunk is restarted and the chunk re-run; since every job carries its own seed, the re-run returns the
@@ -85,10 +87,15 @@ class RolloutWorker:
         n_episodes: int,
         seeds: np.ndarray,
         normalizer_state: dict[str, Any] | None = None,
+        first_candidate: int = 0,
     ) -> ChunkResult:
         """
         Run one chunk of jobs; the network is rebuilt only when its architecture changes, and its observation
         normaliser (if any) is set to the learner's frozen state of this iteration.
+
+        :param candidates: the rows of the candidates the chunk's jobs use, starting with candidate ``first_candidate``
+        :param jobs: the chunk's job indices in the iteration (job ``q``: candidate ``q // n_episodes``)
+        :param first_candidate: the iteration index of ``candidates[0]``
         """
         key = (policy_class, repr(sorted(policy_kwargs.items(), key=lambda item: item[0])))
         if key != self._policy_key:
@@ -96,7 +103,10 @@ class RolloutWorker:
             self._policy_key = key
         if normalizer_state is not None:
             self._policy.obs_normalizer.load_state_dict(normalizer_state)
-        return run_jobs(self._policy, self.slots, candidates, jobs, n_episodes, seeds)
+        offset = first_candidate * n_episodes
+        result = run_jobs(self._policy, self.slots, candidates, jobs - offset, n_episodes, seeds)
+        result.jobs = result.jobs + offset
+        return result
 
 
 class RayEvaluator(Evaluator):
@@ -221,7 +231,7 @@ class RayEvaluator(Evaluator):
         seeds = job_seeds(env_seed, n_jobs)
         n_chunks = min(n_jobs, self.num_workers * self.chunks_per_worker)
         chunks = deque(np.array_split(np.arange(n_jobs), n_chunks))
-        table = ray.put(candidates.detach().cpu().numpy().astype(np.float32, copy=False))
+        table = candidates.detach().cpu().numpy().astype(np.float32, copy=False)
         policy = algo.policy
         policy_kwargs = policy._get_constructor_parameters()
         returns = np.zeros((n_candidates, n_episodes))
@@ -236,8 +246,11 @@ class RayEvaluator(Evaluator):
         def submit(worker: int) -> None:
             if chunks:
                 jobs = chunks.popleft()
+                # The chunk carries only its own candidates' rows: each row travels once, to the worker that runs it.
+                first, last = int(jobs[0]) // n_episodes, int(jobs[-1]) // n_episodes
+                rows = table[first : last + 1]
                 ref = self.workers[worker].run.remote(
-                    type(policy), policy_kwargs, table, jobs, n_episodes, seeds[jobs], normalizer_state
+                    type(policy), policy_kwargs, rows, jobs, n_episodes, seeds[jobs], normalizer_state, first
                 )
                 pending[ref] = (jobs, worker)
 
