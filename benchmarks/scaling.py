@@ -17,11 +17,12 @@ Four cases, each measured ``--repeats`` times, interleaved (in-process, Ray, in-
     holds enough work to pay for a second process.
 
 Env steps per second count every step of ``--iterations`` timed iterations (after one untimed warm-up iteration),
-update included. Ray's overhead per iteration is the evaluation's wall time minus the busiest worker's time spent
-running episodes (serialisation, scheduling, the object store, result collection); the busiest worker's time and the
-learner's (everything outside the evaluation: the update, ``learn()`` itself) are reported beside it, medians per
-iteration. Then the efficiency expected at 8,
-64 and 512 workers, from the measured per-iteration costs (see ``expected_efficiency``).
+update included. Each iteration is split into the evaluation of the population (in-process: all its episodes; on
+Ray: the busiest worker's time running episodes, plus Ray's overhead, the evaluation's wall time minus that:
+serialisation, scheduling, transfers, result collection) and the learner's time (everything else: sampling, the
+update, ``learn()`` itself), medians per iteration. Beside the measured ratio stands the ratio of a perfect split of
+the in-process episodes with the learner left serial (``ideal_ratio``). Then the efficiency expected at 8, 64 and 512
+workers, from the measured per-iteration costs (see ``expected_efficiency``).
 
     pip install -e ".[ray,mujoco]"
     RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 python -m benchmarks.scaling --write benchmarks/results/scaling.md
@@ -40,6 +41,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_vbppe import VBPPE
@@ -49,28 +51,63 @@ HOPPER = dict(population_size=32, n_eval_episodes=4, init_std=0.5, policy_kwargs
 PENDULUM: dict[str, Any] = dict(policy_kwargs=dict(net_arch=[40, 40], activation_fn=th.nn.Tanh))
 
 
+class _RolloutTimer(BaseCallback):
+    """Times each iteration's evaluation of the population: from ``on_rollout_start`` to ``on_rollout_end``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.start = 0.0
+        self.seconds = 0.0
+
+    def _on_rollout_start(self) -> None:
+        self.start = time.perf_counter()
+
+    def _on_rollout_end(self) -> None:
+        self.seconds = time.perf_counter() - self.start
+
+    def _on_step(self) -> bool:
+        return True
+
+
 def timed_learn(model: VBPPE, iterations: int, evaluator: Any = None) -> dict[str, float]:
-    """Steps/s over ``iterations`` iterations after a warm-up one; with a Ray evaluator also its overhead."""
+    """
+    Steps/s over ``iterations`` iterations after a warm-up one, and medians per iteration of the evaluation's time
+    (``rollout``: all episodes, in-process or on the workers, as the learner waits for them) and of the learner's
+    (everything else: sampling, the update, ``learn()`` itself); with a Ray evaluator also its overhead (the
+    evaluation's wall time minus the busiest worker's time running episodes) and the busiest worker's time.
+    """
     model.learn(1, log_interval=None)  # warm-up: one iteration
-    overheads, walls, outside = [], [], []
+    overheads, busiest, rollouts, learner = [], [], [], []
+    timer = _RolloutTimer()
     steps = model.num_timesteps
     start = time.perf_counter()
     for _ in range(iterations):
         begin = time.perf_counter()
-        model.learn(1, reset_num_timesteps=False, log_interval=None)
+        model.learn(1, callback=timer, reset_num_timesteps=False, log_interval=None)
+        rollouts.append(timer.seconds)
+        learner.append(time.perf_counter() - begin - timer.seconds)
         if evaluator is not None:
             timing = evaluator.last_timing
-            walls.append(timing["wall"])
             overheads.append(timing["wall"] - timing["busiest_worker"])
-            outside.append(time.perf_counter() - begin - timing["wall"])  # the learner: update, learn() itself
+            busiest.append(timing["busiest_worker"])
     elapsed = time.perf_counter() - start
     result = dict(rate=(model.num_timesteps - steps) / elapsed, seconds_per_iteration=elapsed / iterations)
     result["steps_per_iteration"] = (model.num_timesteps - steps) / iterations
+    result["rollout"] = statistics.median(rollouts)
+    result["learner"] = statistics.median(learner)
     if evaluator is not None:
         result["ray_overhead"] = statistics.median(overheads)
-        result["evaluation_wall"] = statistics.median(walls)
-        result["learner"] = statistics.median(outside)
+        result["busiest_worker"] = statistics.median(busiest)
     return result
+
+
+def ideal_ratio(rollout: float, learner: float, workers: int) -> float:
+    """
+    The speed-up of a perfect split at ``workers`` workers, from the in-process iteration's rollout and learner times:
+    ``(learner + rollout) / (learner + rollout / workers)`` (Amdahl's law with the learner serial; no Ray overhead,
+    workers as fast per env as the single loop).
+    """
+    return (learner + rollout) / (learner + rollout / workers)
 
 
 def measure(case: str, args: argparse.Namespace, repeats: int) -> dict[str, list[dict[str, float]]]:
@@ -178,38 +215,50 @@ def main() -> None:
         f"({os.cpu_count()} cores), torch {th.__version__}, ray {ray.__version__}, {time.strftime('%Y-%m-%d')}; "
         "1 torch thread in the learner and in each worker; medians over the repeats (interleaved).",
         "",
-        "| case | engine | env-steps/s | s per iteration | steps per iteration | Ray overhead per iteration | busiest "
-        "worker per iteration | learner per iteration | ratio |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| case | engine | env-steps/s | s per iteration | steps per iteration | episodes per iteration (in-process: "
+        "all; Ray: busiest worker) | Ray overhead per iteration | learner per iteration | ratio | perfect split |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
+
+    def ms(runs: list[dict[str, float]], key: str) -> float:
+        return statistics.median(r[key] for r in runs) * 1e3
+
     summary = {}
     for case in args.cases:
         results = measure(case, args, args.repeats)
         base = statistics.median(r["rate"] for r in results["in-process"])
+        in_process = results["in-process"]
         for name, runs in results.items():
             rate = statistics.median(r["rate"] for r in runs)
             seconds = statistics.median(r["seconds_per_iteration"] for r in runs)
             steps = statistics.median(r["steps_per_iteration"] for r in runs)
-            overhead = busiest = learner = ""
+            learner = f"{ms(runs, 'learner'):.1f} ms"
             if name == "ray":
-                overhead = f"{statistics.median(r['ray_overhead'] for r in runs) * 1e3:.1f} ms"
-                busiest = f"{statistics.median(r['evaluation_wall'] - r['ray_overhead'] for r in runs) * 1e3:.1f} ms"
-                learner = f"{statistics.median(r['learner'] for r in runs) * 1e3:.1f} ms"
-            engine = name if name == "in-process" else f"RayEvaluator, {args.workers} workers"
-            cells = f"{rate:.3g} | {seconds:.3f} | {steps:.0f} | {overhead} | {busiest} | {learner} | {rate / base:.2f}"
-            lines.append(f"| {case} | {engine} | {cells} |")
+                engine = f"RayEvaluator, {args.workers} workers"
+                episodes, overhead = f"{ms(runs, 'busiest_worker'):.1f} ms", f"{ms(runs, 'ray_overhead'):.1f} ms"
+                ideal = ideal_ratio(ms(in_process, "rollout"), ms(in_process, "learner"), args.workers)
+                perfect = f"{ideal:.2f}"
+            else:
+                engine, episodes, overhead, perfect = name, f"{ms(runs, 'rollout'):.1f} ms", "", ""
+            cells = f"{rate:.3g} | {seconds:.3f} | {steps:.0f} | {episodes} | {overhead} | {learner} | {rate / base:.2f}"
+            lines.append(f"| {case} | {engine} | {cells} | {perfect} |")
             summary[(case, name)] = dict(rate=rate, seconds=seconds, steps=steps, runs=runs)
         print("\n".join(lines[-2:]), flush=True)
+    lines += [
+        "",
+        "`perfect split`: the ratio if the in-process iteration's episodes were split evenly over the workers at no cost "
+        "and the learner stayed serial (`ideal_ratio`: Amdahl's law, `(learner + rollout) / (learner + rollout / "
+        "workers)`, from the in-process row's times).",
+    ]
     for case in ("hopper", "hopper-trained"):
         if (case, "ray") not in summary:
             continue
         ray_runs = summary[(case, "ray")]["runs"]
         overhead = statistics.median(r["ray_overhead"] for r in ray_runs)
-        wall = statistics.median(r["evaluation_wall"] for r in ray_runs)
         update = statistics.median(r["learner"] for r in ray_runs)
         episodes = HOPPER["population_size"] * HOPPER["n_eval_episodes"]
-        # One worker's time per episode: the busiest worker ran episodes/workers of them in wall - overhead.
-        per_episode = (wall - overhead) * args.workers / episodes
+        # One worker's time per episode: the busiest worker ran episodes/workers of them.
+        per_episode = statistics.median(r["busiest_worker"] for r in ray_runs) * args.workers / episodes
         lines += [
             "",
             f"Expected efficiency for `{case}` (`expected_efficiency`: measured {per_episode * 1e3:.1f} ms per episode at "
