@@ -212,7 +212,7 @@ def main() -> None:
         f"{args.chunks_per_worker} --hopper-iterations {args.hopper_iterations} --hopper-pretrain-steps "
         f"{args.hopper_pretrain_steps} --pendulum-iterations {args.pendulum_iterations} --pendulum-large-population "
         f"{args.pendulum_large_population} --cases {' '.join(args.cases)}` on {platform.machine()} "
-        f"({os.cpu_count()} cores), torch {th.__version__}, ray {ray.__version__}, {time.strftime('%Y-%m-%d')}; "
+        f"({os.cpu_count()} cores), torch {th.__version__}, ray {ray.__version__}, {time.strftime('%Y-%m-%d %H:%M')}; "
         "1 torch thread in the learner and in each worker; medians over the repeats (interleaved).",
         "",
         "| case | engine | env-steps/s | s per iteration | steps per iteration | episodes per iteration (in-process: "

@@ -103,6 +103,17 @@ def test_scaling_benchmark_smoke(tmp_path):
     assert "Expected efficiency for `hopper-trained`" in text and "--chunks-per-worker 4" in text
 
 
+def test_ray_timeline_smoke(tmp_path):
+    """The timeline probe on a tiny population: every phase is reported, in order on the evaluation's clock."""
+    pytest.importorskip("ray")
+    out = tmp_path / "timeline.md"
+    run("benchmarks.ray_timeline", "--population", "2", "--iterations", "2", "--rounds", "2", "--write", str(out))
+    cells = {row.split(" | ")[0].lstrip("| "): row.split(" | ")[1].rstrip(" |") for row in out.read_text().splitlines()[4:]}
+    assert len(cells) == 14 and "26 pendulums per worker" in out.read_text()
+    assert float(cells["first worker starts"]) <= float(cells["last worker starts"]) < float(cells["last worker ends"])
+    assert float(cells["last worker ends"]) <= float(cells["last answer back"]) <= float(cells["evaluation ends"])
+
+
 def test_multi_seed_tuning_smoke(tmp_path):
     """Two trials of two seeds each on a tiny budget; the study resumes (no trial added when enough are done)."""
     pytest.importorskip("optuna")
