@@ -103,6 +103,18 @@ def test_scaling_benchmark_smoke(tmp_path):
     assert "Expected efficiency for `hopper-trained`" in text and "--chunks-per-worker 4" in text
 
 
+def test_scaling_models_against_closed_forms():
+    """Amdahl's law and the whole-episodes efficiency model at their limits and one worked case."""
+    from benchmarks.scaling import expected_efficiency, ideal_ratio
+
+    assert ideal_ratio(rollout=1.0, learner=0.0, workers=4) == pytest.approx(4.0)  # nothing serial: linear
+    assert ideal_ratio(rollout=0.0, learner=1.0, workers=4) == pytest.approx(1.0)  # all serial: no gain
+    assert ideal_ratio(rollout=0.8, learner=0.2, workers=2) == pytest.approx(1.0 / (0.2 + 0.4))
+    # 10 episodes of 1 s on 4 workers: 3 rounds of episodes (ceil) against the ideal 2.5, no fixed costs.
+    assert expected_efficiency(1.0, 0.0, 0.0, episodes=10, workers=4) == pytest.approx(2.5 / 3.0)
+    assert expected_efficiency(1.0, 0.5, 0.5, episodes=8, workers=4) == pytest.approx(2.0 / 3.0)
+
+
 def test_ray_timeline_smoke(tmp_path):
     """The timeline probe on a tiny population: every phase is reported, in order on the evaluation's clock."""
     pytest.importorskip("ray")
