@@ -35,12 +35,13 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from benchmarks.scaling import PENDULUM, RolloutTimer
 from sb3_vbppe import VBPPE
 from sb3_vbppe.distributed.jobs import ChunkResult, PendulumSlots, run_jobs
 from sb3_vbppe.distributed.ray_evaluator import RolloutWorker
 
 N_EPISODES = 26
-POLICY_KWARGS: dict[str, Any] = dict(net_arch=[40, 40], activation_fn=th.nn.Tanh)
+POLICY_KWARGS: dict[str, Any] = PENDULUM["policy_kwargs"]
 
 
 class TimedWorker(RolloutWorker):
@@ -119,17 +120,7 @@ def timeline(args: argparse.Namespace) -> dict[str, float]:
             return get if name == "get" else getattr(ray, name)
 
     evaluator._ray = _Ray()
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class Clock(BaseCallback):
-        def _on_rollout_start(self) -> None:
-            marks["rollout_start"] = time.perf_counter()
-
-        def _on_rollout_end(self) -> None:
-            marks["rollout_end"] = time.perf_counter()
-
-        def _on_step(self) -> bool:
-            return True
+    clock = RolloutTimer()
 
     model = VBPPE(
         "MlpPolicy", "Pendulum-v1", evaluator=evaluator, population_size=args.population, policy_kwargs=POLICY_KWARGS, seed=0
@@ -139,9 +130,9 @@ def timeline(args: argparse.Namespace) -> dict[str, float]:
     for _ in range(args.iterations):
         marks.clear()
         begin = time.perf_counter()
-        model.learn(1, callback=Clock(), reset_num_timesteps=False, log_interval=None)
+        model.learn(1, callback=clock, reset_num_timesteps=False, log_interval=None)
         end = time.perf_counter()
-        t0 = marks["rollout_start"]
+        t0 = clock.start
         probes = [probe for probe, _ in marks["answers"]]
         rows.append(
             {
@@ -154,8 +145,8 @@ def timeline(args: argparse.Namespace) -> dict[str, float]:
                 "preemptions per chunk (count)": statistics.median(p["preemptions"] for p in probes),
                 "last worker ends": max(p["end"] for p in probes) - t0,
                 "last answer back": max(back for _, back in marks["answers"]) - t0,
-                "evaluation ends": marks["rollout_end"] - t0,
-                "learner after the evaluation": end - marks["rollout_end"],
+                "evaluation ends": clock.end - t0,
+                "learner after the evaluation": end - clock.end,
                 "whole iteration": end - begin,
             }
         )

@@ -51,19 +51,24 @@ HOPPER = dict(population_size=32, n_eval_episodes=4, init_std=0.5, policy_kwargs
 PENDULUM: dict[str, Any] = dict(policy_kwargs=dict(net_arch=[40, 40], activation_fn=th.nn.Tanh))
 
 
-class _RolloutTimer(BaseCallback):
-    """Times each iteration's evaluation of the population: from ``on_rollout_start`` to ``on_rollout_end``."""
+class RolloutTimer(BaseCallback):
+    """Times each iteration's evaluation of the population: ``start`` and ``end`` at ``on_rollout_start`` / ``_end``."""
 
     def __init__(self) -> None:
         super().__init__()
         self.start = 0.0
-        self.seconds = 0.0
+        self.end = 0.0
+
+    @property
+    def seconds(self) -> float:
+        """The last evaluation's duration."""
+        return self.end - self.start
 
     def _on_rollout_start(self) -> None:
         self.start = time.perf_counter()
 
     def _on_rollout_end(self) -> None:
-        self.seconds = time.perf_counter() - self.start
+        self.end = time.perf_counter()
 
     def _on_step(self) -> bool:
         return True
@@ -78,7 +83,7 @@ def timed_learn(model: VBPPE, iterations: int, evaluator: Any = None) -> dict[st
     """
     model.learn(1, log_interval=None)  # warm-up: one iteration
     overheads, busiest, rollouts, learner = [], [], [], []
-    timer = _RolloutTimer()
+    timer = RolloutTimer()
     steps = model.num_timesteps
     start = time.perf_counter()
     for _ in range(iterations):
