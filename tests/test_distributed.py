@@ -23,6 +23,8 @@ from sb3_vbppe.distributed.jobs import make_slots, run_jobs
 ray = pytest.importorskip("ray")  # the `ray` extra; CI installs it
 
 from sb3_vbppe.distributed import RayEvaluator, WorkerError  # noqa: E402
+from tests.recorded_runs import RAY_CASES, run_ray_case  # noqa: E402
+from tests.test_recorded_runs import assert_matches_recording, skip_unless_recording_machine  # noqa: E402
 
 # The envs defined here travel to the workers by value (the workers cannot import this test module).
 ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
@@ -341,3 +343,12 @@ def test_in_process_default_is_an_evaluator_too():
     assert isinstance(_IN_PROCESS, Evaluator) and _IN_PROCESS.needs_learner_env
     model = VBPPE("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=4, seed=0), **SMALL)
     assert model.evaluator is None
+
+
+# --- runs recorded before the engine was merged (tests/recorded_runs.py) --------------------------------------------
+
+
+@pytest.mark.parametrize("name", sorted(RAY_CASES))
+def test_ray_run_is_as_recorded(name):
+    skip_unless_recording_machine()
+    assert_matches_recording(name, run_ray_case(name))
