@@ -75,23 +75,21 @@ COLUMNS = ["timesteps", "eval_return", "eval_std", "eval_mean_policy", "wall_sec
 
 def zoo_entry(algo: str, task: str) -> dict[str, Any]:
     """
-    The hyperparameters of ``algo`` for ``task``: ours from the packaged files, ARS's from rl_zoo3's; a
-    ``policy_kwargs`` string is evaluated as the zoo does (with ``nn`` and ``dict``).
+    The hyperparameters of ``algo`` for ``task``: ours from the packaged files (:func:`sb3_vbppe.zoo.load_entry`),
+    ARS's from rl_zoo3's ``ars.yml`` (the ``-v4`` entry of a ``-v5`` task, else :data:`ARS_FALLBACK`), read the same way.
     """
+    if algo != "ars":
+        from sb3_vbppe.zoo import load_entry
+
+        return load_entry(algo, task)
+    import rl_zoo3
     import yaml
     from torch import nn
 
-    if algo == "ars":
-        import rl_zoo3
-
-        path = Path(rl_zoo3.__file__).parent / "hyperparams" / "ars.yml"
-        entries = yaml.safe_load(path.read_text())
-        entry = dict(entries.get(task.replace("-v5", "-v4"), entries[ARS_FALLBACK]))
-    else:
-        from sb3_vbppe.zoo import hyperparams_file
-
-        entry = dict(yaml.safe_load(hyperparams_file(algo).read_text())[task])
-    if isinstance(entry.get("policy_kwargs"), str):
+    path = Path(rl_zoo3.__file__).parent / "hyperparams" / "ars.yml"
+    entries = yaml.safe_load(path.read_text())
+    entry = dict(entries.get(task.replace("-v5", "-v4"), entries[ARS_FALLBACK]))
+    if isinstance(entry.get("policy_kwargs"), str):  # none of the MuJoCo entries has one; as load_entry reads it
         entry["policy_kwargs"] = eval(entry["policy_kwargs"], {"nn": nn, "dict": dict})
     return entry
 

@@ -42,10 +42,10 @@ def train_and_score(algo: str, env_id: str, params: dict[str, Any], seed: int, s
 
 def entry_params(algo: str, env_id: str) -> dict[str, Any]:
     """The packaged entry of ``env_id`` as raw parameters of the search space (:mod:`sb3_vbppe.zoo.samplers`)."""
-    from benchmarks.mujoco import zoo_entry
+    from sb3_vbppe.zoo import load_entry
     from sb3_vbppe.zoo.samplers import NET_ARCHS
 
-    entry = zoo_entry(algo, env_id)
+    entry = load_entry(algo, env_id)
     kwargs = entry.get("policy_kwargs", {})
     net_arch = [] if entry["policy"] == "LinearPolicy" else list(kwargs.get("net_arch", [40, 40]))
     names = [name for name, layers in NET_ARCHS.items() if layers == net_arch]
@@ -87,9 +87,9 @@ def main() -> None:
         sampler=optuna.samplers.TPESampler(n_startup_trials=args.startup_trials, seed=args.sampler_seed),
         pruner=optuna.pruners.MedianPruner(n_startup_trials=args.startup_trials, n_warmup_steps=0),
     )
-    from benchmarks.mujoco import zoo_entry
+    from sb3_vbppe.zoo import load_entry
 
-    n_envs = int(zoo_entry(args.algo, args.env).get("n_envs", 1))
+    n_envs = int(load_entry(args.algo, args.env).get("n_envs", 1))
 
     def objective(trial: optuna.Trial) -> float:
         params = SAMPLERS[args.algo](trial, 0, n_envs, {})

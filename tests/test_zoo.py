@@ -22,7 +22,7 @@ import yaml
 from stable_baselines3.common.env_util import make_vec_env
 from torch import nn
 
-from sb3_vbppe.zoo import ZOO_ALGOS, hyperparams_file, packaged_config_algo, register
+from sb3_vbppe.zoo import ZOO_ALGOS, hyperparams_file, load_entry, packaged_config_algo, register
 from sb3_vbppe.zoo.callbacks import IterationTrialEvalCallback
 from sb3_vbppe.zoo.samplers import (
     ACTIVATION_FN,
@@ -310,13 +310,35 @@ def test_shipped_hyperparameters_construct():
             (importlib.resources.files("sb3_vbppe") / "zoo" / "hyperparams" / f"{algo}.yml").read_text()
         )
         assert "Pendulum-v1" in entries
-        for env_id, params in entries.items():
+        for env_id in entries:
             if env_id in MUJOCO_ENTRIES and importlib.util.find_spec("mujoco") is None:
                 continue  # the `mujoco` extra is not installed
-            params = dict(params)
+            params = load_entry(algo, env_id)
             n_envs = params.pop("n_envs")
             params.pop("n_timesteps")
-            if "policy_kwargs" in params:
-                params["policy_kwargs"] = eval(params["policy_kwargs"], {"nn": nn})
             model = ZOO_ALGOS[algo](params.pop("policy"), make_vec_env(env_id, n_envs=min(n_envs, 2)), **params)
             assert model.population_size * model.n_eval_episodes >= n_envs
+
+
+def test_load_entry_reads_the_shipped_file():
+    """load_entry: the yml entry as written, policy_kwargs evaluated as rl_zoo3 does, a fresh dict each call."""
+    path = ROOT / "sb3_vbppe" / "zoo" / "hyperparams" / "vbppe.yml"
+    raw = yaml.safe_load(path.read_text())["Pendulum-v1"]
+    entry = load_entry("vbppe", "Pendulum-v1")
+    assert raw["policy_kwargs"] == "dict(net_arch=[40, 40], activation_fn=nn.Tanh)"
+    assert entry["policy_kwargs"] == dict(net_arch=[40, 40], activation_fn=nn.Tanh)
+    assert {k: v for k, v in entry.items() if k != "policy_kwargs"} == {k: v for k, v in raw.items() if k != "policy_kwargs"}
+    assert entry["n_envs"] == 676 and entry["population_size"] == 26 and entry["n_timesteps"] == 1.352e8
+    assert load_entry("VBPPE", "Pendulum-v1") == entry  # the algorithm's name in any case
+    entry["population_size"] = 1
+    assert load_entry("vbppe", "Pendulum-v1")["population_size"] == 26
+    # An entry without policy_kwargs (the linear policy) comes back as written
+    raw = yaml.safe_load((ROOT / "sb3_vbppe" / "zoo" / "hyperparams" / "ephe_rw.yml").read_text())["Swimmer-v5"]
+    assert "policy_kwargs" not in raw and load_entry("ephe_rw", "Swimmer-v5") == raw
+
+
+def test_load_entry_errors():
+    with pytest.raises(ValueError, match=r"algo must be one of \['ephe_rw', 'vbppe'\], got 'ppo'"):
+        load_entry("ppo", "Pendulum-v1")
+    with pytest.raises(ValueError, match=r"env_id 'CartPole-v1' has no entry in vbppe.yml; the entries are \[.*'Pendulum-v1'"):
+        load_entry("vbppe", "CartPole-v1")

@@ -14,9 +14,10 @@ the saved model)::
 The algorithm names are ``vbppe`` and ``ephe_rw``. Their hyperparameter files ship with the package
 (``sb3_vbppe/zoo/hyperparams/<algo>.yml``, :func:`hyperparams_file`); when training one of them without
 ``-conf``/``--conf-file`` that file is passed to rl_zoo3 (which would otherwise look for
-``rl_zoo3/hyperparams/<algo>.yml``). ``-conf`` still selects any other file. The hyperparameter search
-(``-optimize``) samples the spaces of :mod:`sb3_vbppe.zoo.samplers` and evaluates each trial's model once per
-iteration (:class:`~sb3_vbppe.zoo.callbacks.IterationTrialEvalCallback`).
+``rl_zoo3/hyperparams/<algo>.yml``). ``-conf`` still selects any other file. :func:`load_entry` reads one entry of
+the shipped files as rl_zoo3 does. The hyperparameter search (``-optimize``) samples the spaces of
+:mod:`sb3_vbppe.zoo.samplers` and evaluates each trial's model once per iteration
+(:class:`~sb3_vbppe.zoo.callbacks.IterationTrialEvalCallback`).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import contextlib
 import importlib.resources
 import sys
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.ephe_rw import EPHERW
@@ -81,6 +82,43 @@ def hyperparams_file(algo: str) -> Traversable:
     if algo not in ZOO_ALGOS:
         raise KeyError(f"no shipped hyperparameter file for {algo!r}; the algorithms are {sorted(ZOO_ALGOS)}")
     return importlib.resources.files(__name__) / "hyperparams" / f"{algo}.yml"
+
+
+def load_entry(algo: str, env_id: str) -> dict[str, Any]:
+    """
+    One entry of a shipped hyperparameter file (:func:`hyperparams_file`), as rl_zoo3 would read it: the yml mapping of
+    ``env_id``, with a ``policy_kwargs`` string evaluated the way rl_zoo3's ``ExperimentManager`` does (a Python
+    expression in which ``nn`` and ``th`` are ``torch.nn`` and ``torch``, e.g.
+    ``"dict(net_arch=[40, 40], activation_fn=nn.Tanh)"``). Everything else is returned as written, ``n_envs``,
+    ``n_timesteps`` and ``policy`` included.
+
+    :param algo: ``"vbppe"`` or ``"ephe_rw"`` (any letter case)
+    :param env_id: an environment id with an entry in that file, e.g. ``"Pendulum-v1"``
+    :return: a new dict of the entry's settings on every call
+    :raises ValueError: if ``algo`` is not one of :data:`ZOO_ALGOS`, or the file has no entry for ``env_id``
+    :raises ModuleNotFoundError: if PyYAML is not installed (it comes with the ``zoo`` extra)
+    """
+    import torch as th
+    from torch import nn
+
+    try:
+        import yaml
+    except ModuleNotFoundError as error:
+        raise ModuleNotFoundError(
+            f'{error}: reading the hyperparameter files needs the `zoo` extra (pip install "sb3-vbppe[zoo]")'
+        ) from error
+
+    name = algo.lower()
+    if name not in ZOO_ALGOS:
+        raise ValueError(f"algo must be one of {sorted(ZOO_ALGOS)}, got {algo!r}")
+    entries = yaml.safe_load(hyperparams_file(name).read_text())
+    if env_id not in entries:
+        raise ValueError(f"env_id {env_id!r} has no entry in {name}.yml; the entries are {sorted(entries)}")
+    entry = dict(entries[env_id])
+    if isinstance(entry.get("policy_kwargs"), str):
+        # rl_zoo3 evaluates the string in its module, which has imported torch as th and torch.nn as nn
+        entry["policy_kwargs"] = eval(entry["policy_kwargs"], {"nn": nn, "th": th, "dict": dict})
+    return entry
 
 
 class _OptionReader(argparse.ArgumentParser):
