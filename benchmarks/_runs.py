@@ -1,15 +1,33 @@
-"""What the resumable benchmark scripts share: one CSV file per finished run, and a process pool over the runs."""
+"""
+What the resumable benchmark scripts share: one CSV file per finished run (``curves/<run>_seed<s>.csv``), a process
+pool over the runs, the reader of those files and the "last 100 iterations" metric.
+
+A results folder under ``benchmarks/results`` keeps its per-run files in one archive, ``runs.tar.xz`` (the curves as
+``curves/<run>_seed<s>.csv`` and the run logs), so that git holds one file instead of hundreds; :func:`load_curves`
+reads the archive and ``curves/`` alike, and after a rerun ::
+
+    python -m benchmarks._runs pack benchmarks/results/paper
+
+moves the new curves and logs of a folder into its archive.
+"""
 
 from __future__ import annotations
 
+import argparse
 import csv
+import io
 import multiprocessing
+import tarfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
+import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+
+#: The archive of a results folder's per-run files (curves and logs), beside its tables and figures.
+ARCHIVE = "runs.tar.xz"
 
 
 def write_rows(path: Path, columns: Sequence[str], rows: list[dict[str, Any]]) -> None:
@@ -50,3 +68,132 @@ class IterationEnd(BaseCallback):
         if completed > self.seen:
             self.seen = completed
             self.record()
+
+
+def read_curve(file: IO[str] | Path) -> dict[str, np.ndarray]:
+    """
+    One run's curve CSV as one array per column: floats, with an empty cell (a quantity not measured at that iteration,
+    e.g. an evaluation) as NaN; a column with any other text (``status``) is kept as strings.
+
+    :param file: the CSV file, or an open text stream of it
+    """
+    if isinstance(file, Path):
+        with open(file, newline="") as stream:
+            return read_curve(stream)
+    reader = csv.DictReader(file)
+    rows = list(reader)
+    data: dict[str, np.ndarray] = {}
+    for column in reader.fieldnames or []:
+        cells = [row[column] for row in rows]
+        try:
+            data[column] = np.array([float(cell) if cell != "" else np.nan for cell in cells], dtype=float)
+        except ValueError:
+            data[column] = np.array(cells)
+    return data
+
+
+def _split_name(name: str) -> tuple[str, int] | None:
+    """``(run, seed)`` of a curve file's name ``<run>_seed<s>.csv``; ``None`` for any other file (``timing.csv``)."""
+    run, _, seed = name.removesuffix(".csv").rpartition("_seed")
+    return (run, int(seed)) if name.endswith(".csv") and run and seed.isdigit() else None
+
+
+def _archived_curves(folder: Path) -> dict[str, bytes]:
+    """The curve files in ``folder``'s :data:`ARCHIVE`, by file name (none without an archive)."""
+    path = folder / ARCHIVE
+    if not path.exists():
+        return {}
+    curves = {}
+    with tarfile.open(path, "r:xz") as archive:
+        for member in archive.getmembers():
+            name = member.name.removeprefix("curves/")
+            if member.isfile() and member.name.startswith("curves/") and _split_name(name):
+                stream = archive.extractfile(member)
+                assert stream is not None
+                curves[name] = stream.read()
+    return curves
+
+
+def finished_runs(folder: Path) -> set[str]:
+    """The ``<run>_seed<s>`` names with a curve in ``folder`` (in ``curves/`` or its archive): what a rerun skips."""
+    names = set(_archived_curves(folder)) | {path.name for path in (folder / "curves").glob("*_seed*.csv")}
+    return {name.removesuffix(".csv") for name in names if _split_name(name)}
+
+
+def load_curves(folder: Path, runs: Iterable[str] | None = None) -> dict[str, list[dict[str, np.ndarray]]]:
+    """
+    Every curve of a results folder, by run, in the order of the seeds: the files ``curves/<run>_seed<s>.csv`` and
+    those in its :data:`ARCHIVE` (a file in ``curves/`` replaces the archived one of the same name). Each curve is
+    :func:`read_curve`'s, plus ``"seed"``: an array of the one seed.
+
+    :param folder: the output folder of a benchmark (e.g. ``benchmarks/results/paper``)
+    :param runs: only these runs, in this order (those without a curve are left out); default: all, sorted by name
+    """
+    texts = {name: data.decode() for name, data in _archived_curves(folder).items()}
+    for path in (folder / "curves").glob("*_seed*.csv"):
+        if _split_name(path.name):
+            texts[path.name] = path.read_text()
+    by_run: dict[str, list[tuple[int, str]]] = {}
+    for name, text in texts.items():
+        run_seed = _split_name(name)
+        if run_seed is not None:
+            by_run.setdefault(run_seed[0], []).append((run_seed[1], text))
+    order = sorted(by_run) if runs is None else [run for run in runs if run in by_run]
+    return {
+        run: [read_curve(io.StringIO(text)) | {"seed": np.array([seed])} for seed, text in sorted(by_run[run])]
+        for run in order
+    }
+
+
+def last_100(curve: dict[str, np.ndarray], column: str) -> float:
+    """
+    The mean of ``column`` over a run's last 100 iterations (the paper's metric, Tables I and II), ignoring the
+    iterations where it was not measured (NaN, e.g. ``eval_ensemble`` between evaluations).
+    """
+    mask = curve["iteration"] > curve["iteration"].max() - 100
+    return float(np.nanmean(curve[column][mask]))
+
+
+def pack(folder: Path) -> list[str]:
+    """
+    Move ``folder``'s curve files (``curves/<run>_seed<s>.csv``) and run logs (``*.log``) into its :data:`ARCHIVE`,
+    replacing archived files of the same name (written to a temporary file, then renamed); ``curves/timing.csv``,
+    tables and figures stay. Returns the names of the files moved.
+    """
+    loose = sorted(p for p in (folder / "curves").glob("*_seed*.csv") if _split_name(p.name)) + sorted(folder.glob("*.log"))
+    if not loose:
+        return []
+    path = folder / ARCHIVE
+    files: dict[str, bytes] = {}
+    if path.exists():
+        with tarfile.open(path, "r:xz") as archive:
+            for member in archive.getmembers():
+                stream = archive.extractfile(member)
+                if stream is not None:
+                    files[member.name] = stream.read()
+    for file in loose:
+        files[file.relative_to(folder).as_posix()] = file.read_bytes()
+    tmp = path.with_name(path.name + ".tmp")
+    with tarfile.open(tmp, "w:xz", preset=9) as archive:
+        for name in sorted(files):
+            info = tarfile.TarInfo(name)
+            info.size, info.mode = len(files[name]), 0o644
+            archive.addfile(info, io.BytesIO(files[name]))
+    tmp.replace(path)
+    for file in loose:
+        file.unlink()
+    return [file.relative_to(folder).as_posix() for file in loose]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description="Move the per-run files of results folders into their runs.tar.xz.")
+    parser.add_argument("command", choices=["pack"])
+    parser.add_argument("folders", nargs="+", type=Path)
+    args = parser.parse_args()
+    for folder in args.folders:
+        moved = pack(folder)
+        print(f"{folder / ARCHIVE}: {len(moved)} files added or replaced")
+
+
+if __name__ == "__main__":
+    main()

@@ -15,17 +15,14 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from benchmarks.paper import load_curves
+from benchmarks._runs import last_100, load_curves
+from benchmarks.paper import RUNS
 
 METRICS = {"eval_ensemble": "u* (ensemble policy)", "entropy_per_param": "entropy per parameter"}
 
 
-def last_100(curve: dict[str, np.ndarray], column: str) -> float:
-    return float(np.nanmean(curve[column][-100:]))
-
-
 def compare(folders: list[Path]) -> str:
-    data = {folder: load_curves(folder) for folder in folders}
+    data = {folder: load_curves(folder, RUNS) for folder in folders}
     lines = [
         "| run | metric | folder | seeds | median | min | max | mean ± std | Mann-Whitney p | KS p |",
         "|---|---|---|---:|---:|---:|---:|---:|---:|---:|",

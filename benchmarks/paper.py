@@ -13,7 +13,9 @@ Runs:
 Every ``--eval-every`` iterations the distribution is evaluated on 100 fresh episodes with the ensemble policy u*
 (``ensemble_size=32`` parameter vectors averaged, the paper's evaluation, section II.A) and with the mean-parameter
 policy. Each run writes ``curves/<run>_seed<s>.csv`` (one row per iteration) as soon as it finishes, so an interrupted
-experiment keeps what finished and a rerun skips it. Seeds run in parallel processes (one torch thread each).
+experiment keeps what finished and a rerun skips it (also the runs in the folder's ``runs.tar.xz``, where the committed
+results keep their curves: :func:`benchmarks._runs.load_curves`). Seeds run in parallel processes (one torch thread
+each).
 
     pip install -e ".[benchmarks]"
     python -m benchmarks.paper --workers 2          # everything, then tables and figures
@@ -23,14 +25,13 @@ experiment keeps what finished and a rerun skips it. Seeds run in parallel proce
 from __future__ import annotations
 
 import argparse
-import csv
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from benchmarks._runs import IterationEnd, run_all, write_rows
+from benchmarks._runs import IterationEnd, finished_runs, last_100, load_curves, run_all, write_rows
 
 RESULTS = Path(__file__).resolve().parent / "results" / "paper"
 ITERATION_STEPS = 26 * 26 * 200
@@ -127,33 +128,8 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
     return f"{run} seed {seed}: {elapsed:.0f} s, final entropy {rows[-1]['entropy_per_param']:.3f}"
 
 
-def load_curves(out: Path) -> dict[str, list[dict[str, np.ndarray]]]:
-    curves: dict[str, list[dict[str, np.ndarray]]] = {}
-    for run, (_, _, n_seeds) in RUNS.items():
-        for seed in range(n_seeds):
-            path = out / "curves" / f"{run}_seed{seed}.csv"
-            if not path.exists():
-                continue
-            with open(path) as file:
-                rows = list(csv.DictReader(file))
-            data = {}
-            for column in COLUMNS:
-                if column == "status":
-                    data[column] = np.array([row[column] for row in rows])
-                else:
-                    data[column] = np.array([float(row[column]) if row[column] != "" else np.nan for row in rows])
-            curves.setdefault(run, []).append(data)
-    return curves
-
-
-def last_100(data: dict[str, np.ndarray], column: str) -> float:
-    """Mean of ``column`` over the last 100 iterations (the paper's metric), ignoring iterations not evaluated."""
-    mask = data["iteration"] > data["iteration"].max() - 100
-    return float(np.nanmean(data[column][mask]))
-
-
 def report(out: Path) -> str:
-    curves = load_curves(out)
+    curves = load_curves(out, RUNS)
     lines = []
     fmt = "{:.1f} ± {:.1f}"
     lines += [
@@ -236,11 +212,12 @@ def main() -> None:
     out = args.output
     out.mkdir(parents=True, exist_ok=True)
     if not args.report_only:
+        done = finished_runs(out)
         jobs = [
             (run, seed, args.iterations, args.eval_every, out)
             for run in args.runs
             for seed in range(min(RUNS[run][2], args.max_seeds or RUNS[run][2]))
-            if not (out / "curves" / f"{run}_seed{seed}.csv").exists()
+            if f"{run}_seed{seed}" not in done
         ]
         # Interleave the algorithms so that an interrupted experiment has seeds of each.
         jobs.sort(key=lambda job: (job[1], list(RUNS).index(job[0])))

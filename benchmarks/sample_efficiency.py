@@ -10,8 +10,9 @@ Every variant keeps the paper's other settings (MLP 3-40-40-1 tanh, KL bound 0.5
 from training. Reported per variant over seeds: env steps until ``u* >= -200`` and ``u* >= -170`` (first evaluation
 at or above), ``u*`` at the budgets, and how many seeds end above -400.
 
-Each (variant, seed) writes ``curves/<variant>_seed<s>.csv`` when it finishes; a rerun skips what exists, so an
-interrupted sweep resumes. Seeds run in parallel processes (one torch thread each).
+Each (variant, seed) writes ``curves/<variant>_seed<s>.csv`` when it finishes; a rerun skips what exists (there or in
+the folder's ``runs.tar.xz``, :func:`benchmarks._runs.load_curves`), so an interrupted sweep resumes. Seeds run in
+parallel processes (one torch thread each).
 
     pip install -e ".[benchmarks]"
     python -m benchmarks.sample_efficiency --sweep k --workers 2       # K in {4, 8, 13, 26} x J in {26, 52}
@@ -22,7 +23,6 @@ interrupted sweep resumes. Seeds run in parallel processes (one torch thread eac
 from __future__ import annotations
 
 import argparse
-import csv
 import time
 import warnings
 from pathlib import Path
@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks._runs import IterationEnd, run_all, write_rows
+from benchmarks._runs import IterationEnd, finished_runs, load_curves, run_all, write_rows
 
 RESULTS = Path(__file__).resolve().parent / "results" / "sample_efficiency"
 EPISODE_STEPS = 200
@@ -128,17 +128,6 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
         file.write(f"{variant},{seed},{budget},{elapsed:.1f}\n")
     final = [r["u_star"] for r in rows if r["u_star"] != ""][-1]
     return f"{variant} seed {seed}: {elapsed:.0f} s, final u* {final:.1f}"
-
-
-def load_curves(out: Path) -> dict[str, list[dict[str, np.ndarray]]]:
-    curves: dict[str, list[dict[str, np.ndarray]]] = {}
-    for path in sorted((out / "curves").glob("*_seed*.csv")):
-        variant, seed = path.stem.rsplit("_seed", 1)
-        with open(path) as file:
-            rows = list(csv.DictReader(file))
-        data = {c: np.array([float(r[c]) if r[c] != "" else np.nan for r in rows]) for c in COLUMNS}
-        curves.setdefault(variant, []).append(data | {"seed": np.array([int(seed)])})
-    return curves
 
 
 def evaluations(d: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -274,11 +263,12 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     if not args.report_only:
         variants = args.variants or sweep_variants(args.sweep, args.reuse_j, args.reuse_k)
+        done = finished_runs(out)
         jobs = [
             (variant, seed, args.budget, args.eval_every, out)
             for seed in range(args.seeds)
             for variant in variants
-            if not (out / "curves" / f"{variant}_seed{seed}.csv").exists()
+            if f"{variant}_seed{seed}" not in done
         ]
         run_all(jobs, run_one, args.workers)
     text = report(out)

@@ -9,7 +9,9 @@ episodes of the ensemble policy at the end (:func:`benchmarks.mujoco.evaluate`),
 running mean is reported after each seed, so the median pruner can stop a trial after its first seeds.
 
 The study lives in an Optuna database, so an interrupted search resumes with the same command (a trial cut off
-mid-way is left ``RUNNING`` and not counted); ``--trials`` is the total wanted. Use seeds other than the benchmark's
+mid-way is left ``RUNNING`` and not counted); ``--trials`` is the total wanted. At the end its trials are written
+beside the database as ``<study>_trials.csv`` (Optuna's ``trials_dataframe()`` and an ``intermediate_values``
+column), the table that ``benchmarks/results/tuning`` keeps instead of the database. Use seeds other than the benchmark's
 evaluation seeds (0-4).
 
 ``--enqueue-entry`` first adds the packaged entry itself as a trial (if the study has no trial with its parameters),
@@ -22,6 +24,7 @@ never pruned, so that the study says whether tuning beat the hand-set entry on t
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -111,6 +114,8 @@ def main() -> None:
     if done < args.trials:
         study.optimize(objective, n_trials=args.trials - done)
     frame = study.trials_dataframe()
+    # The reports after each seed (what the pruner saw), which the table would leave out: step -> running mean
+    frame["intermediate_values"] = [json.dumps(trial.intermediate_values) for trial in study.trials]
     path = Path(args.storage.removeprefix("sqlite:///")).with_name(f"{args.study}_trials.csv")
     frame.to_csv(path, index=False)
     best = study.best_trial

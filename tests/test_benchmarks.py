@@ -40,6 +40,54 @@ def test_paper_experiment_smoke(tmp_path):
     assert "0 runs to do" in run(*args, "--output", str(tmp_path))
 
 
+def test_paper_experiment_resumes_from_the_archive(tmp_path):
+    """Packed into runs.tar.xz, the curves are read as before and a rerun still skips them."""
+    pytest.importorskip("matplotlib")
+    from benchmarks._runs import ARCHIVE, finished_runs, load_curves, pack
+
+    args = ["benchmarks.paper", "--iterations", "2", "--eval-every", "1", "--max-seeds", "1", "--workers", "1"]
+    args += ["--runs", "vbppe", "--output", str(tmp_path)]
+    run(*args)
+    before = load_curves(tmp_path)
+    assert pack(tmp_path) == ["curves/vbppe_seed0.csv"] and (tmp_path / ARCHIVE).exists()
+    assert not (tmp_path / "curves" / "vbppe_seed0.csv").exists() and (tmp_path / "curves" / "timing.csv").exists()
+    assert finished_runs(tmp_path) == {"vbppe_seed0"}
+    after = load_curves(tmp_path)
+    assert list(after) == ["vbppe"] and after["vbppe"][0].keys() == before["vbppe"][0].keys()
+    for column, values in before["vbppe"][0].items():
+        np.testing.assert_array_equal(after["vbppe"][0][column], values)
+    assert "0 runs to do" in run(*args)
+
+
+def test_last_100_is_the_papers_metric():
+    """The mean over the iterations after the last minus 100, skipping iterations without a measurement."""
+    from benchmarks._runs import last_100
+
+    iteration = np.arange(1.0, 251.0)
+    evaluated = np.where(iteration % 10 == 0, iteration, np.nan)
+    curve = {"iteration": iteration, "eval": evaluated, "every": iteration}
+    assert last_100(curve, "every") == pytest.approx(np.mean(np.arange(151, 251)))
+    assert last_100(curve, "eval") == pytest.approx(np.mean(np.arange(160, 251, 10)))
+
+
+@pytest.mark.parametrize("folder", ["paper", "paper_hot_path", "paper_second_machine"])
+def test_committed_paper_curves_give_their_tables(folder):
+    """The per-seed lines of each committed tables.md, recomputed from the curves in its runs.tar.xz."""
+    from benchmarks._runs import last_100, load_curves
+    from benchmarks.paper import RUNS
+
+    out = ROOT / "benchmarks" / "results" / folder
+    expected = [line for line in (out / "tables.md").read_text().splitlines() if line.startswith("- ")]
+    lines = []
+    for run_name, curves in load_curves(out, RUNS).items():
+        for seed, d in enumerate(curves):
+            lines.append(
+                f"- {run_name} seed {seed}: {last_100(d, 'eval_ensemble'):.1f} / {last_100(d, 'eval_mean_policy'):.1f} / "
+                f"{last_100(d, 'population_return'):.1f} / {last_100(d, 'entropy_per_param'):.3f}"
+            )
+    assert lines == expected and len(lines) >= 10
+
+
 def test_mujoco_benchmark_smoke(tmp_path):
     """Every algorithm on every task for a few thousand steps, the rliable report and its figures."""
     pytest.importorskip("mujoco")
