@@ -4,6 +4,7 @@ import os
 
 from sb3_vbppe.common.normal_gamma import NormalGammaPrior
 from sb3_vbppe.common.policies import LinearPolicy, MlpPolicy, ParameterPolicy
+from sb3_vbppe.common.record import IterationCallback, IterationRecord
 from sb3_vbppe.ephe_rw import EPHERW
 from sb3_vbppe.vbppe import VBPPE
 
@@ -12,4 +13,14 @@ version_file = os.path.join(os.path.dirname(__file__), "version.txt")
 with open(version_file) as file_handler:
     __version__ = file_handler.read().strip()
 
-__all__ = ["EPHERW", "VBPPE", "LinearPolicy", "MlpPolicy", "NormalGammaPrior", "ParameterPolicy", "__version__"]
+__all__ = [
+    "EPHERW",
+    "VBPPE",
+    "IterationCallback",
+    "IterationRecord",
+    "LinearPolicy",
+    "MlpPolicy",
+    "NormalGammaPrior",
+    "ParameterPolicy",
+    "__version__",
+]

@@ -46,7 +46,7 @@ def assert_same_state(a, b, repeated_steps=0):
         for name in sa:
             assert th.equal(sa[name], sb[name]), f"{key}.{name} differs"
     assert a.num_timesteps + repeated_steps == b.num_timesteps
-    assert a._n_updates == b._n_updates
+    assert a.n_iterations == b.n_iterations
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -56,9 +56,9 @@ def test_learn(algo, env_id, n_envs):
     env = make_vec_env(env_id, n_envs=n_envs, seed=0)
     model = make(algo, env)
     model.learn(1, log_interval=None)
-    assert model._n_updates == 1
-    assert model._last_returns is not None and model._last_returns.shape == (4, 4)
-    assert np.all(model._last_returns != 0.0)
+    assert model.n_iterations == 1
+    assert model.last_iteration.returns is not None and model.last_iteration.returns.shape == (4, 4)
+    assert np.all(model.last_iteration.returns != 0.0)
     assert np.isfinite(model.search_distribution.entropy_per_param())
     obs = env.reset()
     action, _ = model.predict(obs, deterministic=True)
@@ -78,7 +78,7 @@ def test_num_timesteps_and_episodes_match_monitor(algo):
     assert all(ep["l"] == 200 for ep in episodes)
     # The returns used for fitness are the Monitor's episode returns of the last iteration.
     last = sorted(ep["r"] for ep in episodes[16:])
-    np.testing.assert_allclose(sorted(model._last_returns.ravel()), last, rtol=1e-5)
+    np.testing.assert_allclose(sorted(model.last_iteration.returns.ravel()), last, rtol=1e-5)
 
 
 def test_variable_length_episodes_use_monitor_returns():
@@ -86,7 +86,7 @@ def test_variable_length_episodes_use_monitor_returns():
     model = make(EPHERW, env, stats_window_size=10_000)
     model.learn(1, log_interval=None)
     recorded = [ep["r"] for ep in model.ep_info_buffer]
-    used = model._last_returns.ravel()
+    used = model.last_iteration.returns.ravel()
     # Every used return is one of the Monitor's episodes (idle slots may finish extra episodes, which are not used).
     for value in used:
         assert np.any(np.isclose(recorded, value))
@@ -99,7 +99,9 @@ def test_vec_normalize_fitness_uses_raw_rewards():
     model = make(EPHERW, env)
     model.learn(1, log_interval=None)
     monitor_returns = [ep["r"] for ep in model.ep_info_buffer]
-    assert np.mean(model._reward_estimate(model._last_returns)[0]) == pytest.approx(np.mean(monitor_returns), rel=1e-5)
+    assert np.mean(model._reward_estimate(model.last_iteration.returns)[0]) == pytest.approx(
+        np.mean(monitor_returns), rel=1e-5
+    )
     assert np.mean(monitor_returns) < -100  # raw Pendulum returns, not normalised ones
 
 
@@ -118,7 +120,7 @@ def test_save_load_predict_and_continue(algo, tmp_path):
 
     loaded = algo.load(tmp_path / "model.zip", env=env)
     loaded.learn(PENDULUM_ITER_STEPS, reset_num_timesteps=False, log_interval=None)
-    assert loaded._n_updates == 2 and loaded.num_timesteps == 2 * PENDULUM_ITER_STEPS
+    assert loaded.n_iterations == 2 and loaded.num_timesteps == 2 * PENDULUM_ITER_STEPS
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -149,7 +151,7 @@ def test_checkpoint_mid_iteration_resumes_exactly(algo, tmp_path):
 
     resumed = algo.load(tmp_path / "ckpt_4000_steps.zip", env=make_vec_env("Pendulum-v1", n_envs=4, seed=0))
     # The committed search state of iteration 1 with the true step count (the file's name)
-    assert resumed._n_updates == 1 and resumed.num_timesteps == 4000
+    assert resumed.n_iterations == 1 and resumed.num_timesteps == 4000
     resumed.learn(2 * PENDULUM_ITER_STEPS, reset_num_timesteps=False, log_interval=None)
     assert_same_state(straight, resumed, repeated_steps=4000 - PENDULUM_ITER_STEPS)
 
@@ -176,7 +178,7 @@ def test_callback_stops_at_first_step(algo, stop_value):
     before = distribution_state(model)
     model.learn(10 * PENDULUM_ITER_STEPS, callback=stop, log_interval=None)
     assert len(calls) == 1
-    assert model._n_updates == 0 and model.num_timesteps == 1  # the one step taken (one env)
+    assert model.n_iterations == 0 and model.num_timesteps == 1  # the one step taken (one env)
     for name, value in distribution_state(model).items():
         assert th.equal(value, before[name])
 
@@ -195,7 +197,7 @@ def test_callback_locals_and_class_callbacks(tmp_path):
     model.learn(10 * PENDULUM_ITER_STEPS, callback=CallbackList([ConvertCallback(spy), stop, every]), log_interval=None)
     assert all(seen.values()) and len(seen) == 4
     assert stop.n_episodes == 3 * 2
-    assert model._n_updates == 0  # stopped during the first iteration: the model is left as it was
+    assert model.n_iterations == 0  # stopped during the first iteration: the model is left as it was
     assert len(list(tmp_path.glob("*.zip"))) >= 1
 
 
@@ -217,7 +219,7 @@ def test_eval_callback_timesteps_and_threshold(tmp_path):
         eval_env, n_eval_episodes=1, eval_freq=400, callback_on_new_best=StopTrainingOnRewardThreshold(reward_threshold=-1e9)
     )
     model.learn(10 * PENDULUM_ITER_STEPS, callback=stop_now, log_interval=None)
-    assert stop_now.n_calls == 400 and model._n_updates == 1
+    assert stop_now.n_calls == 400 and model.n_iterations == 1
 
 
 def test_logger_keys_and_constraints(tmp_path):
@@ -328,7 +330,7 @@ def test_set_env_and_load_overrides(tmp_path):
     loaded = VBPPE.load(tmp_path / "m.zip", env=make_vec_env("Pendulum-v1", n_envs=2), n_eval_episodes=8, ess_fraction=1.0)
     assert loaded.n_eval_episodes == 8 and loaded.ess_bound == 4.0
     loaded.learn(1, log_interval=None)
-    assert loaded._last_returns.shape == (4, 8)
+    assert loaded.last_iteration.returns.shape == (4, 8)
 
 
 def test_subproc_vec_env():
@@ -336,7 +338,7 @@ def test_subproc_vec_env():
     try:
         model = make(VBPPE, env)
         model.learn(1, log_interval=None)
-        assert model._n_updates == 1
+        assert model.n_iterations == 1
     finally:
         env.close()
 
@@ -455,7 +457,7 @@ def test_keyboard_interrupt_mid_iteration_then_exact_resume(tmp_path):
     model = make(VBPPE, make_vec_env("Pendulum-v1", n_envs=4, seed=0))
     with pytest.raises(KeyboardInterrupt):
         model.learn(3 * PENDULUM_ITER_STEPS, callback=interrupt, log_interval=None)
-    assert model._n_updates == 1 and model.num_timesteps == 4 * 1000  # every step taken, the interrupted ones too
+    assert model.n_iterations == 1 and model.num_timesteps == 4 * 1000  # every step taken, the interrupted ones too
     model.save(tmp_path / "interrupted.zip")
     resumed = VBPPE.load(tmp_path / "interrupted.zip", env=make_vec_env("Pendulum-v1", n_envs=4, seed=0))
     resumed.learn(2 * PENDULUM_ITER_STEPS, reset_num_timesteps=False, log_interval=None)
@@ -481,7 +483,7 @@ def test_layout_switches_between_grouped_and_per_slot(n_envs):
     recorded = np.array([ep["r"] for ep in model.ep_info_buffer])
     lengths = np.array([ep["l"] for ep in model.ep_info_buffer])
     assert len(set(lengths)) > 1
-    for value in model._last_returns.ravel():
+    for value in model.last_iteration.returns.ravel():
         assert np.any(np.isclose(recorded, value))
 
 
@@ -498,7 +500,7 @@ def test_alive_bonus_offset_scores_return_plus_offset_per_step(algo):
 
     model._reward_estimate = spy
     model.learn(1, log_interval=None)
-    returns = model._last_returns
+    returns = model.last_iteration.returns
     # CartPole pays 1 per step, so the raw return is the length and the fitness 0.25 per step.
     np.testing.assert_array_equal(seen[0], returns - 0.75 * returns)
     assert np.all(seen[0] == 0.25 * returns)

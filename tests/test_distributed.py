@@ -16,9 +16,8 @@ from stable_baselines3.common.callbacks import CheckpointCallback, ConvertCallba
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_vbppe import EPHERW, VBPPE
-from sb3_vbppe.common.evaluation import Evaluator, job_seeds
 from sb3_vbppe.common.policies import ParameterPolicy
-from sb3_vbppe.distributed.jobs import make_slots, run_jobs
+from sb3_vbppe.rollout import Evaluator, job_seeds, make_slots, run_jobs
 
 ray = pytest.importorskip("ray")  # the `ray` extra; CI installs it
 
@@ -181,7 +180,7 @@ def test_same_run_for_any_layout(algo, two_workers):
     # The numpy batch of pendulums on the workers runs the same episodes, up to the last bit of the rewards.
     with RayEvaluator("Pendulum-v1", num_workers=1, envs_per_worker=16, vectorized=True) as evaluator:
         model = algo("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL).learn(2 * ITER, log_interval=None)
-    np.testing.assert_allclose(model._last_returns, reference._last_returns, rtol=1e-9)
+    np.testing.assert_allclose(model.last_iteration.returns, reference.last_iteration.returns, rtol=1e-9)
 
 
 def test_observation_normalisation_same_for_any_layout():
@@ -209,7 +208,7 @@ def test_variable_length_episodes_any_layout():
         assert model.num_timesteps == sum(ep["l"] for ep in model.ep_info_buffer)
         models.append(model)
     assert_same(*models)
-    np.testing.assert_array_equal(models[0]._last_returns, models[1]._last_returns)
+    np.testing.assert_array_equal(models[0].last_iteration.returns, models[1].last_iteration.returns)
 
 
 # --- faults ---------------------------------------------------------------------------------------------------------
@@ -246,7 +245,7 @@ def test_worker_death_mid_iteration_is_survived(tmp_path, two_workers):
         model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL).learn(2 * ITER, log_interval=None)
     assert os.path.exists(marker)  # a worker did die
     assert_same(undisturbed, model)
-    np.testing.assert_array_equal(undisturbed._last_returns, model._last_returns)
+    np.testing.assert_array_equal(undisturbed.last_iteration.returns, model.last_iteration.returns)
 
 
 def test_no_worker_left_raises_and_keeps_the_model(tmp_path):
@@ -258,7 +257,7 @@ def test_no_worker_left_raises_and_keeps_the_model(tmp_path):
     with pytest.raises(WorkerError, match="workers are gone"):
         model.learn(ITER, reset_num_timesteps=False, log_interval=None)
     after = search_state(model)
-    assert all(th.equal(before[k], after[k]) for k in before) and model._n_updates == 1
+    assert all(th.equal(before[k], after[k]) for k in before) and model.n_iterations == 1
     model.save(tmp_path / "kept.zip")  # nothing lost
     evaluator.close()
 
@@ -279,7 +278,7 @@ def test_timeout_instead_of_a_hang():
         model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL)
         with pytest.raises(WorkerError, match="no worker answered within timeout"):
             model.learn(ITER, log_interval=None)
-        assert model._n_updates == 0
+        assert model.n_iterations == 0
 
 
 # --- the SB3 contract under the evaluator ---------------------------------------------------------------------------
@@ -301,7 +300,7 @@ def test_callbacks_are_fed_per_batch(two_workers):
     stop = StopTrainingOnMaxEpisodes(max_episodes=20)  # stops during the second iteration
     model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **SMALL)
     model.learn(10 * ITER, callback=stop, log_interval=None)
-    assert model._n_updates == 1 and model.num_timesteps == ITER + 8 * 200
+    assert model.n_iterations == 1 and model.num_timesteps == ITER + 8 * 200
 
 
 def test_eval_callback_and_tensorboard_under_the_evaluator(tmp_path, two_workers):
@@ -326,7 +325,7 @@ def test_save_load_with_evaluator_and_exact_resume(tmp_path, two_workers):
     model.learn(
         3 * ITER, callback=[checkpoint, ConvertCallback(lambda _l, _g: calls.append(1) or len(calls) < 4)], log_interval=None
     )
-    assert model._n_updates == 1 and model.num_timesteps == ITER + 2 * 1600  # stopped after batch 4 of 6
+    assert model.n_iterations == 1 and model.num_timesteps == ITER + 2 * 1600  # stopped after batch 4 of 6
     path = tmp_path / f"c_{ITER + 1600}_steps.zip"
     assert path.exists()
     assert VBPPE.load(path).evaluator is None  # models hold no evaluator

@@ -1,5 +1,7 @@
 """The vectorised Pendulum-v1 against gymnasium's, step for step."""
 
+import functools
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -98,19 +100,23 @@ def test_algorithms_run_on_vec_pendulum(algo):
     model.learn(2 * 4 * 4 * 200, log_interval=None)
     assert model.num_timesteps == 2 * 4 * 4 * 200
     assert len(model.ep_info_buffer) == 32
-    np.testing.assert_allclose(sorted(model._last_returns.ravel()), sorted(ep["r"] for ep in list(model.ep_info_buffer)[16:]))
+    np.testing.assert_allclose(
+        sorted(model.last_iteration.returns.ravel()), sorted(ep["r"] for ep in list(model.ep_info_buffer)[16:])
+    )
 
 
 def test_grouped_and_per_slot_forward_agree(monkeypatch):
     """One iteration with the grouped forward and with the per-slot forward: the same episodes, the same returns."""
-    import sb3_vbppe.common.rollout as rollout
+    import sb3_vbppe.rollout.engine as engine
+    from sb3_vbppe.rollout.layout import VecEnvLayout
 
     returns = {}
     for grouped in (True, False):
-        monkeypatch.setattr(rollout, "GROUPED_FORWARD", grouped)
+        layout = functools.partial(VecEnvLayout, allow_grouped=grouped)
+        monkeypatch.setattr(engine, "VecEnvLayout", layout)
         model = VBPPE("MlpPolicy", make_vec_pendulum(16), population_size=4, n_eval_episodes=4, seed=0)
         model.learn(1, log_interval=None)
-        returns[grouped] = model._last_returns
+        returns[grouped] = model.last_iteration.returns
     np.testing.assert_allclose(returns[True], returns[False], rtol=1e-3)
 
 

@@ -149,7 +149,7 @@ def test_nan_or_inf_reward_stops_cleanly(algo, tmp_path):
         after = state_of(model)
         assert all(th.equal(before[k], after[k]) for k in before)
         # The search state is that of iteration 1; the steps of the failed iteration 2 were taken and are counted.
-        assert model._n_updates == 1 and model.num_timesteps == steps + 320
+        assert model.n_iterations == 1 and model.num_timesteps == steps + 320
         model.save(tmp_path / "still_fine.zip")  # nothing was lost
 
 
@@ -159,7 +159,7 @@ def test_extreme_reward_scales(algo, scale):
     model = algo("MlpPolicy", ToyEnv(scale=scale, offset=0.5), **SMALL)
     model.learn(320 * 4, log_interval=None)
     assert_finite_distribution(model)
-    assert model._last_solution is not None and model._last_solution.status in ("kl", "ess", "ess_at_zero")
+    assert model.last_iteration.solution is not None and model.last_iteration.solution.status in ("kl", "ess", "ess_at_zero")
 
 
 @pytest.mark.parametrize("algo", [VBPPE, EPHERW])
@@ -168,9 +168,9 @@ def test_all_equal_returns(algo):
     model = algo("MlpPolicy", ToyEnv(constant=-1.0), alpha=1.0, **SMALL)
     model.learn(320 * 3, log_interval=None)
     assert_finite_distribution(model)
-    np.testing.assert_allclose(model._last_solution.weights, 0.25)
+    np.testing.assert_allclose(model.last_iteration.solution.weights, 0.25)
     # EPHE-RW (v = 0): F has no finite minimiser, beta is the cap; VBPPE: v > 0 (from beta0) gives a finite beta*
-    assert model._last_solution.status == ("cap" if algo is EPHERW else "kl")
+    assert model.last_iteration.solution.status == ("cap" if algo is EPHERW else "kl")
     # alpha < 1: only the entropy term (log-densities) tells the candidates apart; still finite
     model = algo("MlpPolicy", ToyEnv(constant=-1.0), **SMALL)
     model.learn(320 * 3, log_interval=None)
@@ -287,7 +287,7 @@ def test_callback_stop_mid_iteration_then_exact_resume(tmp_path):
 
     model = VBPPE("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=4, seed=0), **SMALL)
     model.learn(3 * 3200, callback=stop_in_second_iteration, log_interval=None)
-    assert model._n_updates == 1 and model.num_timesteps == 4000  # 1000 VecEnv steps of 4 envs
+    assert model.n_iterations == 1 and model.num_timesteps == 4000  # 1000 VecEnv steps of 4 envs
     model.save(tmp_path / "stopped.zip")
     resumed = VBPPE.load(tmp_path / "stopped.zip", env=make_vec_env("Pendulum-v1", n_envs=4, seed=0))
     resumed.learn(2 * 3200, reset_num_timesteps=False, log_interval=None)

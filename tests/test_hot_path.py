@@ -15,13 +15,12 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 from torch import nn
 
-from sb3_vbppe import EPHERW, VBPPE
-from sb3_vbppe.common import rollout
-from sb3_vbppe.common.batched import BatchedNetwork
+from sb3_vbppe import EPHERW, VBPPE, rollout
 from sb3_vbppe.common.distributions import sample_standard_t
 from sb3_vbppe.common.policies import ParameterPolicy
 from sb3_vbppe.envs import VecPendulum, make_vec_pendulum
 from sb3_vbppe.envs import pendulum as pendulum_module
+from sb3_vbppe.rollout import BatchedNetwork
 
 # --- the pendulum ----------------------------------------------------------------------------------------------------
 
@@ -220,7 +219,7 @@ def test_numpy_forward_runs_the_same_algorithm_as_the_torch_forward(monkeypatch)
             monkeypatch.setattr(ParameterPolicy, "batched_network", lambda self, params: TorchNetwork(self, params))
         model = VBPPE("MlpPolicy", make_vec_pendulum(64, seed=0), population_size=8, n_eval_episodes=8, seed=0)
         model.learn(1, log_interval=None)
-        returns[name] = model._last_returns
+        returns[name] = model.last_iteration.returns
     relative = np.abs(returns["numpy"] - returns["torch"]) / np.abs(returns["torch"])
     assert np.median(relative) < 1e-6 and relative.max() < 2e-2
 
@@ -234,7 +233,7 @@ def test_scheduler_matches_a_brute_force_reference(n_envs):
     rng = np.random.default_rng(n_envs)
     n_candidates, n_episodes = 3, 4
     lengths = rng.integers(1, 6, size=n_candidates * n_episodes)
-    scheduler = rollout.EpisodeScheduler(n_candidates, n_episodes, n_envs)
+    scheduler = rollout.EpisodeScheduler(n_candidates * n_episodes, n_envs)
     slot_job, slot_step, next_job = list(range(n_envs)), [0] * n_envs, n_envs
     expected_returns = np.zeros(n_candidates * n_episodes)
     while not scheduler.finished:
@@ -260,7 +259,7 @@ def test_general_path_on_gymnasium_envs_still_runs(algo):
     env = make_vec_env("CartPole-v1", n_envs=5, seed=0)
     model = algo("MlpPolicy", env, population_size=4, n_eval_episodes=4, seed=0)
     model.learn(2_000, log_interval=None)
-    assert model.num_timesteps >= 2_000 and len(set(model._last_returns.ravel())) > 1
+    assert model.num_timesteps >= 2_000 and len(set(model.last_iteration.returns.ravel())) > 1
 
 
 # --- the whole hot path ----------------------------------------------------------------------------------------------
@@ -300,6 +299,6 @@ def test_hot_path_runs_are_bitwise_the_plain_references(algo, monkeypatch):
         model = algo("MlpPolicy", make_vec_pendulum(676, seed=0), seed=5)
         model.learn(3 * 676 * 200, log_interval=None)
         states[name] = dict(model.search_distribution.state_dict(), ensemble=model.policy.ensemble.clone())
-        states[name]["returns"] = th.as_tensor(model._last_returns)
+        states[name]["returns"] = th.tensor(model.last_iteration.returns)
     for key, value in states["fast"].items():
         assert th.equal(value, states["reference"][key]), key

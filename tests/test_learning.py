@@ -2,25 +2,21 @@
 
 import numpy as np
 import pytest
-from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_vbppe import EPHERW, VBPPE
+from sb3_vbppe import EPHERW, VBPPE, IterationCallback
 from sb3_vbppe.envs import make_vec_pendulum
 
 ITERATION_STEPS = 26 * 26 * 200
 
 
-class _PopulationReturns(BaseCallback):
+class _PopulationReturns(IterationCallback):
     def __init__(self) -> None:
         super().__init__()
         self.returns: list[float] = []
 
-    def _on_step(self) -> bool:
+    def _on_iteration_end(self) -> bool:
+        self.returns.append(float(self.model.last_iteration.returns.mean()))
         return True
-
-    def _on_rollout_start(self) -> None:
-        if self.model._n_updates > len(self.returns):
-            self.returns.append(float(self.model._last_returns.mean()))
 
 
 @pytest.mark.slow
@@ -31,7 +27,8 @@ def test_vbppe_learns_pendulum_with_the_paper_settings():
     recorder = _PopulationReturns()
     model.learn(150 * ITERATION_STEPS, callback=recorder, log_interval=None)
     assert np.mean(recorder.returns[:5]) < -1200
-    assert np.mean([*recorder.returns[-9:], float(model._last_returns.mean())]) > -900
+    assert len(recorder.returns) == model.n_iterations == 150
+    assert np.mean(recorder.returns[-10:]) > -900
     assert -2.5 < model.search_distribution.entropy_per_param() < 0.0
 
 
@@ -41,4 +38,4 @@ def test_ephe_rw_entropy_falls_to_the_floor():
     model = EPHERW("MlpPolicy", make_vec_pendulum(26 * 26, seed=0), min_std=1e-3, seed=0)
     model.learn(150 * ITERATION_STEPS, log_interval=None)
     assert model.search_distribution.entropy_per_param() == pytest.approx(-5.34, abs=0.1)
-    assert float(model._last_returns.mean()) > -1000
+    assert float(model.last_iteration.returns.mean()) > -1000

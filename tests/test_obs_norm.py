@@ -8,8 +8,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_vbppe import EPHERW, VBPPE, LinearPolicy
-from sb3_vbppe.common.obs_norm import JobMoments, ObservationMoments, ObservationNormalizer
+from sb3_vbppe.common.obs_norm import ObservationNormalizer
 from sb3_vbppe.envs import make_vec_pendulum
+from sb3_vbppe.rollout.moments import JobMoments, ObservationMoments
 
 SMALL = dict(population_size=4, n_eval_episodes=4, ensemble_size=3, policy_kwargs=dict(net_arch=[8]), seed=0)
 ITER = 4 * 4 * 200

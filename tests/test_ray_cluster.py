@@ -10,8 +10,7 @@ import pytest
 import torch as th
 
 from sb3_vbppe import VBPPE
-from sb3_vbppe.common.evaluation import Evaluator, PopulationResult, job_seeds, report_finished_episodes
-from sb3_vbppe.distributed.jobs import make_slots, run_jobs
+from sb3_vbppe.rollout import Evaluator, PopulationResult, job_seeds, make_slots, run_jobs
 
 ray = pytest.importorskip("ray")
 cluster_utils = pytest.importorskip("ray.cluster_utils")
@@ -28,11 +27,14 @@ class SerialJobs(Evaluator):
     def __init__(self, env_id):
         self.slots = make_slots(env_id, 1)
 
-    def evaluate(self, algo, candidates, n_episodes, callback, env_seed):
-        n_jobs = candidates.shape[0] * n_episodes
-        jobs = np.arange(n_jobs)
-        result = run_jobs(algo.policy, self.slots, candidates.numpy(), jobs, n_episodes, job_seeds(env_seed, n_jobs))
-        if not report_finished_episodes(algo, callback, result.n_steps, result.infos):
+    def evaluate(self, request, sink):
+        n_episodes, jobs = request.n_episodes, np.arange(request.n_jobs)
+        seeds = job_seeds(request.env_seed, request.n_jobs)
+        result = run_jobs(request.policy, self.slots, request.candidates, jobs, n_episodes, seeds)
+        dones = np.ones(len(result.infos), dtype=bool)
+        keep_going = sink.on_steps(result.n_steps, {"dones": dones, "infos": result.infos})
+        sink.on_episodes(result.infos, dones)
+        if not keep_going:
             return None
         return PopulationResult(result.returns.reshape(-1, n_episodes), result.lengths.reshape(-1, n_episodes))
 
@@ -54,5 +56,5 @@ def test_two_node_cluster_trains_like_one_process():
         cluster.shutdown()
     for key, value in reference.search_distribution.state_dict().items():
         assert th.equal(value, model.search_distribution.state_dict()[key]), key
-    np.testing.assert_array_equal(reference._last_returns, model._last_returns)
+    np.testing.assert_array_equal(reference.last_iteration.returns, model.last_iteration.returns)
     assert model.num_timesteps == reference.num_timesteps

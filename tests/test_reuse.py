@@ -132,7 +132,7 @@ def test_high_dimensional_reuse_drops_out():
     reusing = VBPPE("MlpPolicy", make_vec_pendulum(16, seed=0), reuse_iterations=2, **paper_net)
     plain.learn(4 * 16 * 200, log_interval=None)
     reusing.learn(4 * 16 * 200, log_interval=None)
-    assert reusing._last_n_reused == 0
+    assert reusing.last_iteration.n_reused == 0
     for key, value in plain.search_distribution.state_dict().items():
         assert th.equal(value, reusing.search_distribution.state_dict()[key])
 
@@ -162,16 +162,19 @@ def test_first_iteration_is_the_papers_then_reuse_starts(algo):
     reusing.learn(ITERATION, log_interval=None)
     for key, value in plain.search_distribution.state_dict().items():
         assert th.equal(value, reusing.search_distribution.state_dict()[key])
-    assert reusing._last_n_reused == 0
+    assert reusing.last_iteration.n_reused == 0
     # Reuse engages when an old iteration passes its ESS check (within a few iterations for this tiny policy); until
     # then the two runs stay identical.
     for _ in range(5):
         plain.learn(ITERATION, log_interval=None, reset_num_timesteps=False)
         reusing.learn(ITERATION, log_interval=None, reset_num_timesteps=False)
-        if reusing._last_n_reused > 0:
+        if reusing.last_iteration.n_reused > 0:
             break
         assert th.equal(plain.search_distribution.loc, reusing.search_distribution.loc)
-    assert reusing._last_n_reused > 0 and reusing._last_solution.weights.shape[0] == 16 + reusing._last_n_reused
+    assert (
+        reusing.last_iteration.n_reused > 0
+        and reusing.last_iteration.solution.weights.shape[0] == 16 + reusing.last_iteration.n_reused
+    )
     assert not th.equal(plain.search_distribution.loc, reusing.search_distribution.loc)
 
 

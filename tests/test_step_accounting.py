@@ -61,7 +61,7 @@ def test_function_callback_stop_at_first_step_counts_that_step(algo, n_envs):
     before = search_state(model)
     model.learn(10 * ITER, callback=lambda _l, _g: False, log_interval=None)
     assert model.num_timesteps == n_envs == monitor_steps(env)
-    assert model._n_updates == 0
+    assert model.n_iterations == 0
     after = search_state(model)
     assert all(th.equal(before[k], after[k]) for k in before)
 
@@ -109,7 +109,7 @@ def test_checkpoint_names_match_the_saved_counter_and_resume_exactly(algo, tmp_p
     for path in files:
         loaded = algo.load(path)
         assert loaded.num_timesteps == int(path.stem.split("_")[1])
-        assert loaded._n_updates == loaded.num_timesteps // ITER  # the committed search state
+        assert loaded.n_iterations == loaded.num_timesteps // ITER  # the committed search state
 
     # 4500 steps: 1300 into iteration 2. Learning on repeats that iteration exactly, counting its steps again.
     resumed = algo.load(tmp_path / "c_4500_steps.zip", env=monitored(2))
@@ -134,7 +134,7 @@ def test_keyboard_interrupt_counts_the_steps_taken(algo):
     with pytest.raises(KeyboardInterrupt):
         model.learn(5 * ITER, callback=interrupt, log_interval=None)
     assert model.num_timesteps == 4 * 1234 == monitor_steps(env)
-    assert model._n_updates == 1
+    assert model.n_iterations == 1
 
 
 class _BadRewardAt(Monitor):
@@ -158,7 +158,7 @@ def test_non_finite_return_counts_the_iteration_steps(algo):
     with pytest.raises(ValueError, match="iteration 2 returned nan"):
         model.learn(5 * ITER, log_interval=None)
     assert model.num_timesteps == 2 * ITER == env.envs[0].get_total_steps()
-    assert model._n_updates == 1
+    assert model.n_iterations == 1
 
 
 class _Capture(KVWriter):

@@ -261,7 +261,7 @@ def test_trial_eval_callback_evaluates_each_model_once(algo, tmp_path):
         make_vec_env("Pendulum-v1", n_envs=1), trial, n_eval_episodes=1, eval_freq=100, log_path=str(tmp_path)
     )
     model.learn(6400, callback=callback)
-    assert model._n_updates == 2
+    assert model.n_iterations == 2
     evaluated = np.load(tmp_path / "evaluations.npz")["timesteps"]
     # model 0 at the first point, model 1 at the first point after iteration 1, model 2 when training ends
     assert list(evaluated) == [400, 3600, 6400]
@@ -278,7 +278,7 @@ def test_trial_eval_callback_prunes_cleanly(algo, tmp_path):
         make_vec_env("Pendulum-v1", n_envs=1), trial, n_eval_episodes=1, eval_freq=100, log_path=str(tmp_path)
     )
     model.learn(6400, callback=callback)
-    assert callback.is_pruned and model._n_updates == 0 and model.num_timesteps == 400
+    assert callback.is_pruned and model.n_iterations == 0 and model.num_timesteps == 400
     assert list(np.load(tmp_path / "evaluations.npz")["timesteps"]) == [400]
 
 

@@ -2,10 +2,12 @@
 Shared machinery of VBPPE and EPHE-RW: one iteration of Algorithm 1 as an SB3 ``BaseAlgorithm``.
 
 Per iteration (Algorithm 1, lines 2-13): sample ``J`` candidates from the search distribution, evaluate each for ``K``
-episodes (:func:`~sb3_vbppe.common.rollout.evaluate_population`), estimate each candidate's mean return
+episodes (an :class:`~sb3_vbppe.rollout.evaluator.Evaluator` of the rollout engine), estimate each candidate's mean return
 (:meth:`ParameterExplorationAlgorithm._reward_estimate`, the one place the two algorithms differ besides the
 distribution), solve for ``beta`` and ``c1`` (:func:`~sb3_vbppe.common.temperature.solve_temperature`), update the
-search distribution with weights ``w = J * w_tilde`` and draw a new acting ensemble.
+search distribution with weights ``w = J * w_tilde`` and draw a new acting ensemble. What the iteration did is then
+public as ``model.last_iteration`` (an :class:`~sb3_vbppe.common.record.IterationRecord`), and callbacks derived from
+:class:`~sb3_vbppe.common.record.IterationCallback` hear of it.
 
 An iteration is atomic for the search: a callback that stops training, a KeyboardInterrupt or an error during it
 leaves the search state (distribution, generator, acting ensemble, iteration count) exactly as it was after the last
@@ -18,6 +20,7 @@ of the partial iteration.
 
 from __future__ import annotations
 
+import inspect
 import io
 import pathlib
 import sys
@@ -25,7 +28,6 @@ import time
 import warnings
 from abc import abstractmethod
 from collections import deque
-from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -41,11 +43,13 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
 from sb3_vbppe.common.distributions import DeferredSample, SearchDistribution
-from sb3_vbppe.common.evaluation import Evaluator, InProcessEvaluator
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy, check_spaces
+from sb3_vbppe.common.record import IterationRecord, notify_iteration_end
 from sb3_vbppe.common.reuse import ReuseBuffer, weigh_samples
-from sb3_vbppe.common.temperature import TemperatureSolution, solve_temperature
+from sb3_vbppe.common.temperature import solve_temperature
 from sb3_vbppe.common.validation import check_int, check_real
+from sb3_vbppe.rollout.engine import PopulationResult
+from sb3_vbppe.rollout.evaluator import Evaluator, InProcessEvaluator, PopulationRequest
 
 SelfParameterExplorationAlgorithm = TypeVar("SelfParameterExplorationAlgorithm", bound="ParameterExplorationAlgorithm")
 
@@ -89,6 +93,33 @@ class GeneratorState(nn.Module):
 #: The default evaluator (stateless): the batched rollout engine on the model's own VecEnv.
 _IN_PROCESS = InProcessEvaluator()
 
+#: Attributes of files saved before the public iteration record (0.2.0 and earlier); dropped at load time.
+_LEGACY_ATTRIBUTES = ("_last_solution", "_last_reward_estimate", "_last_returns", "_last_n_reused")
+
+
+class _TrainingSink:
+    """
+    The rollout engine's :class:`~sb3_vbppe.rollout.protocols.RolloutSink` for one iteration of ``learn``: the steps
+    go to ``num_timesteps`` and the callback, the finished episodes to the episode statistics.
+    """
+
+    def __init__(self, model: ParameterExplorationAlgorithm, callback: BaseCallback) -> None:
+        self.model = model
+        self.callback = callback
+
+    def on_steps(self, n_steps: int, local_vars: dict[str, Any]) -> bool:
+        self.model.num_timesteps += int(n_steps)
+        self.callback.update_locals(local_vars)
+        return bool(self.callback.on_step())
+
+    def on_episodes(self, infos: list[dict[str, Any]], dones: np.ndarray) -> None:
+        self.model._update_info_buffer(infos, dones)
+
+
+def _is_legacy_evaluator(evaluator: Evaluator) -> bool:
+    """Whether ``evaluator.evaluate`` has the signature of 0.2.0, ``(algo, candidates, n_episodes, callback, env_seed)``."""
+    return list(inspect.signature(evaluator.evaluate).parameters)[:1] == ["algo"]
+
 
 class ParameterExplorationAlgorithm(BaseAlgorithm):
     """
@@ -119,7 +150,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     :param seed: seed of the algorithm's generator (candidates, ensembles, env seeds) and of the global RNGs
     :param verbose: 0 silent, 1 training information, 2 debug
     :param device: device of the policy (the search distribution and its float64 maths stay on the CPU)
-    :param evaluator: who runs the episodes (:mod:`sb3_vbppe.common.evaluation`): ``None`` (default) steps the
+    :param evaluator: who runs the episodes (:mod:`sb3_vbppe.rollout.evaluator`): ``None`` (default) steps the
         model's own VecEnv in this process; e.g. :class:`~sb3_vbppe.distributed.RayEvaluator` runs them on Ray workers
         (the env then only gives the spaces and serves ``predict``/evaluation). Not saved with the model.
     :param _init_setup_model: whether to build the model at construction (SB3 convention)
@@ -190,15 +221,12 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         )
         #: which class saved a file (checked by :meth:`load`)
         self._algorithm = type(self).__name__
-        #: iterations completed (one per update of the search distribution)
+        #: iterations completed (one per update of the search distribution); public as :attr:`n_iterations`
         self._n_updates = 0
-        self._last_solution: TemperatureSolution | None = None
-        self._last_reward_estimate: tuple[np.ndarray, np.ndarray] | None = None
-        #: raw episode returns ``(J, K)`` of the last completed iteration
-        self._last_returns: np.ndarray | None = None
-        #: reused samples weighted in the last completed iteration
-        self._last_n_reused = 0
+        #: what the last completed iteration did; public as :attr:`last_iteration`
+        self._last_iteration: IterationRecord | None = None
         self.evaluator: Evaluator | None = None
+        self._legacy_evaluator = False
         if _init_setup_model:
             self._setup_model()
         self.set_evaluator(evaluator)
@@ -278,17 +306,36 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         """
         Attach the evaluator that runs the episodes (``None``: the in-process engine on the model's VecEnv).
 
-        :raises TypeError: if ``evaluator`` is not an :class:`~sb3_vbppe.common.evaluation.Evaluator`
+        :raises TypeError: if ``evaluator`` is not an :class:`~sb3_vbppe.rollout.evaluator.Evaluator`
         :raises ValueError: if its envs' spaces differ from the model's
         """
         if evaluator is not None:
             if not isinstance(evaluator, Evaluator):
                 raise TypeError(
-                    f"evaluator must be an sb3_vbppe.common.evaluation.Evaluator (e.g. RayEvaluator) or None, "
+                    f"evaluator must be an sb3_vbppe.rollout.Evaluator (e.g. RayEvaluator) or None, "
                     f"got {type(evaluator).__name__}"
                 )
             evaluator.check_spaces(self.observation_space, self.action_space)
+        self._legacy_evaluator = evaluator is not None and _is_legacy_evaluator(evaluator)
+        if self._legacy_evaluator:
+            warnings.warn(
+                f"{type(evaluator).__name__}.evaluate has the 0.2.0 signature (algo, candidates, n_episodes, callback, "
+                "env_seed); it still works in this release. Evaluators now take (request, sink): see "
+                "sb3_vbppe.rollout.evaluator",
+                DeprecationWarning,
+                stacklevel=2,
+            )
         self.evaluator = evaluator
+
+    @property
+    def n_iterations(self) -> int:
+        """Iterations completed: updates of the search distribution (a stopped iteration does not count)."""
+        return self._n_updates
+
+    @property
+    def last_iteration(self) -> IterationRecord | None:
+        """What the last completed iteration did (``None`` before the first); saved and loaded with the model."""
+        return self._last_iteration
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         """
@@ -301,19 +348,6 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self._check_n_envs(env)
         self.n_envs = env.num_envs
         super().set_env(env, force_reset)
-
-    def save(
-        self,
-        path: str | pathlib.Path | io.BufferedIOBase,
-        exclude: Iterable[str] | None = None,
-        include: Iterable[str] | None = None,
-    ) -> None:
-        """
-        Save the search state of the last completed iteration with the true step count: a save from inside an
-        iteration (e.g. by ``CheckpointCallback``) stores the committed search state and ``num_timesteps`` as of the
-        save, and a run loaded from it repeats the partial iteration exactly. See ``BaseAlgorithm.save``.
-        """
-        super().save(path, exclude=exclude, include=include)
 
     # --- one iteration ----------------------------------------------------------------------------------------------
 
@@ -334,7 +368,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             policy=self.policy.snapshot(),
             reuse=None if self.reuse_buffer is None else {k: v.clone() for k, v in self.reuse_buffer.state_dict().items()},
             n_updates=self._n_updates,
-            last=(self._last_solution, self._last_reward_estimate, self._last_returns),
+            last=self._last_iteration,
         )
 
     def _restore(self, snapshot: dict[str, Any]) -> None:
@@ -344,7 +378,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             self.reuse_buffer.load_state_dict(snapshot["reuse"])
         self.rng.rollback()  # num_timesteps is not rolled back: the steps were taken
         self._n_updates = snapshot["n_updates"]
-        self._last_solution, self._last_reward_estimate, self._last_returns = snapshot["last"]
+        self._last_iteration = snapshot["last"]
 
     def _run_iteration(self, callback: BaseCallback) -> bool:
         """One iteration of Algorithm 1; returns False (with the model unchanged) if a callback stopped training."""
@@ -361,6 +395,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         return True
 
     def _iterate(self, callback: BaseCallback) -> bool:
+        start = time.perf_counter()
         generator = self.rng.generator
         # Lines 2-4: sample theta_1..theta_J and keep log p(theta_j).
         theta = self.search_distribution.sample(self.population_size, generator)
@@ -369,11 +404,11 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
 
         # Lines 5-7: K episodes per candidate (raw returns).
         callback.on_rollout_start()
-        candidates = theta.to(device=self.device, dtype=th.float32)
-        evaluator = _IN_PROCESS if self.evaluator is None else self.evaluator
-        result = evaluator.evaluate(self, candidates, self.n_eval_episodes, callback, env_seed)
+        rollout_start = time.perf_counter()
+        result = self._evaluate(theta, env_seed, callback)
         if result is None:
             return False
+        rollout_seconds = time.perf_counter() - rollout_start
         callback.on_rollout_end()
         self._check_returns(result.returns)
 
@@ -390,7 +425,6 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             lambda r, v, logp, rho: solve_temperature(r, v, logp, self.alpha_, self.kl_bound, self.ess_bound, rho),
         )
         solution = weighted.solution
-        self._last_n_reused = weighted.n_reused
         # Line 13: update p(theta) with w = J * w_tilde (eq. 6), then draw the acting ensemble.
         self.search_distribution.update(weighted.theta, self.population_size * solution.weights)
         self._draw_acting_ensemble(generator)
@@ -399,10 +433,34 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             self.policy.obs_normalizer.update(result.obs_moments)
 
         self._n_updates += 1
-        self._last_solution = solution
-        self._last_reward_estimate = (r_tilde, v_tilde)
-        self._last_returns = result.returns
+        self._last_iteration = IterationRecord(
+            iteration=self._n_updates,
+            num_timesteps=self.num_timesteps,
+            returns=result.returns,
+            lengths=result.lengths,
+            r_tilde=r_tilde,
+            v_tilde=v_tilde,
+            solution=solution,
+            n_reused=weighted.n_reused,
+            rollout_seconds=rollout_seconds,
+            update_seconds=time.perf_counter() - start - rollout_seconds,
+        )
         return True
+
+    def _evaluate(self, theta: th.Tensor, env_seed: int, callback: BaseCallback) -> PopulationResult | None:
+        """The iteration's episodes on the attached evaluator (default: the in-process engine on the model's env)."""
+        evaluator = _IN_PROCESS if self.evaluator is None else self.evaluator
+        if self._legacy_evaluator:  # the 0.2.0 interface: the algorithm itself and float32 candidates on its device
+            candidates = theta.to(device=self.device, dtype=th.float32)
+            return evaluator.evaluate(self, candidates, self.n_eval_episodes, callback, env_seed)  # type: ignore[call-arg, arg-type]
+        request = PopulationRequest(
+            policy=self.policy,
+            candidates=theta.to(dtype=th.float32).numpy(),
+            n_episodes=self.n_eval_episodes,
+            env_seed=env_seed,
+            env=self.env,
+        )
+        return evaluator.evaluate(request, _TrainingSink(self, callback))
 
     def _fitness(self, returns: np.ndarray, lengths: np.ndarray) -> np.ndarray:
         """What the candidates are scored by: the returns, plus ``alive_bonus_offset`` per step taken (ARS's offset)."""
@@ -476,6 +534,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
                 "the reuse buffer is part of the saved search state"
             )
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        for name in _LEGACY_ATTRIBUTES:
+            model.__dict__.pop(name, None)
         if ensemble_size is not None and ensemble_size != model.ensemble_size:
             model.set_ensemble_size(ensemble_size)
         model.set_evaluator(evaluator)
@@ -521,8 +581,11 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             if not self._run_iteration(callback):
                 break
             self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+            keep_going = notify_iteration_end(callback)
             if log_interval is not None and self._n_updates % log_interval == 0:
                 self.dump_logs()
+            if not keep_going:
+                break
 
         callback.on_training_end()
         return self
@@ -567,17 +630,17 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
         self.logger.record("train/iterations", self._n_updates)
         self.logger.record("train/entropy_per_param", self.search_distribution.entropy_per_param())
-        solution, estimate = self._last_solution, self._last_reward_estimate
-        if solution is not None and estimate is not None:
-            self.logger.record("train/beta", solution.beta)
-            self.logger.record("train/c1", solution.c1)
-            self.logger.record("train/kl", solution.kl)
-            self.logger.record("train/ess", solution.ess)
+        record = self._last_iteration
+        if record is not None:
+            self.logger.record("train/beta", record.beta)
+            self.logger.record("train/c1", record.c1)
+            self.logger.record("train/kl", record.kl)
+            self.logger.record("train/ess", record.ess)
             if self.reuse_iterations:
-                self.logger.record("train/reused_samples", self._last_n_reused)
-            self.logger.record("train/solve_status", solution.status, exclude="tensorboard")
-            self.logger.record("train/reward_mean", float(np.mean(estimate[0])))
-            self.logger.record("train/reward_var_mean", float(np.mean(estimate[1])))
+                self.logger.record("train/reused_samples", record.n_reused)
+            self.logger.record("train/solve_status", record.status, exclude="tensorboard")
+            self.logger.record("train/reward_mean", float(np.mean(record.r_tilde)))
+            self.logger.record("train/reward_var_mean", float(np.mean(record.v_tilde)))
         histograms = ("stdout", "log", "json", "csv")
         log_scale = self.search_distribution.log_scale()
         self.logger.record("train/log_scale_min", float(log_scale.min()))

@@ -31,9 +31,9 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
-from sb3_vbppe.common.batched import NUMPY_ACTIVATIONS, BatchedNetwork
 from sb3_vbppe.common.obs_norm import ObservationNormalizer
 from sb3_vbppe.common.validation import check_int
+from sb3_vbppe.rollout.batched import NUMPY_ACTIVATIONS, BatchedNetwork
 
 #: The paper's network (section IV): two hidden layers of 40 units with tanh.
 DEFAULT_NET_ARCH = (40, 40)
@@ -237,7 +237,7 @@ class ParameterPolicy(BasePolicy):
         return self.obs_to_features(observation).cpu().numpy()
 
     def batched_network(self, params: th.Tensor | np.ndarray) -> BatchedNetwork:
-        """The numpy forward of the rollouts for a ``(G, D)`` parameter table (see :mod:`sb3_vbppe.common.batched`)."""
+        """The numpy forward of the rollouts for a ``(G, D)`` parameter table (see :mod:`sb3_vbppe.rollout.batched`)."""
         return BatchedNetwork(self, params)
 
     def to_env_actions(self, outputs: th.Tensor | np.ndarray) -> np.ndarray:

@@ -1,12 +1,13 @@
 """
 Scale-out: evaluate the population on a Ray cluster (``pip install "sb3-vbppe[ray]"``).
 
-``RayEvaluator`` plugs into the evaluator seam (:mod:`sb3_vbppe.common.evaluation`); :mod:`sb3_vbppe.distributed.jobs`
-is the worker side (no Ray needed to import it).
+``RayEvaluator`` plugs into the evaluator seam (:mod:`sb3_vbppe.rollout.evaluator`); its workers run the rollout
+engine's :func:`~sb3_vbppe.rollout.engine.run_jobs` on their own env slots (no Ray needed to import those).
 """
 
-from sb3_vbppe.distributed.jobs import ChunkResult, GymSlots, PendulumSlots, make_slots, run_jobs
 from sb3_vbppe.distributed.ray_evaluator import RayEvaluator, RolloutWorker, WorkerError
+from sb3_vbppe.rollout.engine import ChunkResult, run_jobs
+from sb3_vbppe.rollout.slots import GymSlots, PendulumSlots, make_slots
 
 __all__ = [
     "ChunkResult",

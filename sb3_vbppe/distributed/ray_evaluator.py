@@ -1,13 +1,13 @@
 """
 :class:`RayEvaluator`: an iteration's episodes on Ray actors, one message each way per chunk of jobs.
 
-Each worker is a Ray actor that builds its envs once (:func:`~sb3_vbppe.distributed.jobs.make_slots`). Per iteration
+Each worker is a Ray actor that builds its envs once (:func:`~sb3_vbppe.rollout.slots.make_slots`). Per iteration
 the learner splits the ``J * K`` jobs into contiguous chunks (``chunks_per_worker`` per worker; 1 = one round trip per
 worker per iteration) and hands a chunk to each worker, the next chunk to whichever worker answers first. A chunk
 carries only the rows of the candidates ``(J, D)`` its jobs use, so each row travels once, to the worker that runs it
 (not the whole table to every node), and a small chunk's rows go inline with the call instead of through Ray's object
-store. A worker runs its chunk with the batched forward (:func:`~sb3_vbppe.distributed.jobs.run_jobs`) and answers with
-one :class:`~sb3_vbppe.distributed.jobs.ChunkResult`.
+store. A worker runs its chunk with the batched forward (:func:`~sb3_vbppe.rollout.engine.run_jobs`) and answers with
+one :class:`~sb3_vbppe.rollout.engine.ChunkResult`.
 
 Faults are Ray's business: actors are created with ``max_restarts`` and ``max_task_retries``, so a worker process
 that dies mid-chunk is restarted and the chunk re-run; since every job carries its own seed, the re-run returns the
@@ -19,25 +19,22 @@ the model stays as after its last completed iteration.
 from __future__ import annotations
 
 import contextlib
-import os
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_vbppe.common.evaluation import Evaluator, PopulationResult, job_seeds, report_finished_episodes
-from sb3_vbppe.common.obs_norm import moments_from_sums
 from sb3_vbppe.common.validation import check_int, check_real
-from sb3_vbppe.distributed.jobs import ChunkResult, check_vectorized, make_slots, run_jobs
-
-if TYPE_CHECKING:
-    from sb3_vbppe.common.base import ParameterExplorationAlgorithm
+from sb3_vbppe.rollout.engine import ChunkResult, PopulationResult, job_seeds, run_jobs
+from sb3_vbppe.rollout.evaluator import Evaluator, PopulationRequest
+from sb3_vbppe.rollout.moments import moments_from_sums
+from sb3_vbppe.rollout.protocols import RolloutSink
+from sb3_vbppe.rollout.slots import check_vectorized, make_slots
 
 #: Default seconds to wait for any worker's answer before giving up (a chunk of long MuJoCo episodes takes seconds).
 DEFAULT_TIMEOUT = 600.0
@@ -67,10 +64,6 @@ class RolloutWorker:
     def spaces(self) -> tuple[spaces.Space, spaces.Space]:
         """The worker's observation and action spaces."""
         return self.slots.observation_space, self.slots.action_space
-
-    def pid(self) -> int:
-        """The worker's process id (tests kill it)."""
-        return os.getpid()
 
     def node_id(self) -> str:
         """The Ray node the worker runs on."""
@@ -127,7 +120,7 @@ class RayEvaluator(Evaluator):
     :param num_workers: Ray actors, >= 1
     :param envs_per_worker: envs (slots) per actor, >= 1; they step together with one batched forward
     :param vectorized: build each worker's envs as one numpy batch (only envs in
-        :data:`~sb3_vbppe.distributed.jobs.VECTORIZED_SLOTS`, e.g. ``"Pendulum-v1"``)
+        :data:`~sb3_vbppe.rollout.slots.VECTORIZED_SLOTS`, e.g. ``"Pendulum-v1"``)
     :param chunks_per_worker: chunks of jobs per worker per iteration, >= 1 (more: better load balancing when episode
         lengths vary, one more round trip each)
     :param address: Ray cluster address (e.g. ``"auto"``); ``None`` uses the current Ray connection or starts a local
@@ -215,24 +208,16 @@ class RayEvaluator(Evaluator):
                 f"are {observation_space}, {action_space}: evaluate the population on the env the model acts in"
             )
 
-    def evaluate(
-        self,
-        algo: ParameterExplorationAlgorithm,
-        candidates: th.Tensor,
-        n_episodes: int,
-        callback: BaseCallback,
-        env_seed: int,
-    ) -> PopulationResult | None:
+    def evaluate(self, request: PopulationRequest, sink: RolloutSink) -> PopulationResult | None:
         ray = self._ray
         start = time.perf_counter()
         worker_seconds: list[tuple[int, float]] = []
-        n_candidates = candidates.shape[0]
-        n_jobs = n_candidates * n_episodes
-        seeds = job_seeds(env_seed, n_jobs)
+        n_candidates, n_episodes, n_jobs = request.n_candidates, request.n_episodes, request.n_jobs
+        seeds = job_seeds(request.env_seed, n_jobs)
         n_chunks = min(n_jobs, self.num_workers * self.chunks_per_worker)
         chunks = deque(np.array_split(np.arange(n_jobs), n_chunks))
-        table = candidates.detach().cpu().numpy().astype(np.float32, copy=False)
-        policy = algo.policy
+        table = np.asarray(request.candidates, dtype=np.float32)
+        policy = request.policy
         policy_kwargs = policy._get_constructor_parameters()
         returns = np.zeros((n_candidates, n_episodes))
         lengths = np.zeros((n_candidates, n_episodes), dtype=np.int64)
@@ -288,7 +273,11 @@ class RayEvaluator(Evaluator):
                 counts, sums, squares = result.obs_sums
                 job_counts[result.jobs], job_sums[result.jobs], job_squares[result.jobs] = counts, sums, squares
             worker_seconds.append((worker, result.seconds))
-            if not report_finished_episodes(algo, callback, result.n_steps, result.infos):
+            # One batch of finished jobs is fed as collect_rollouts feeds one VecEnv step: one True per episode.
+            dones = np.ones(len(result.infos), dtype=bool)
+            keep_going = sink.on_steps(result.n_steps, {"dones": dones, "infos": result.infos, "n_steps": result.n_steps})
+            sink.on_episodes(result.infos, dones)
+            if not keep_going:
                 return None
             submit(worker)
         per_worker = np.zeros(self.num_workers)
@@ -317,10 +306,6 @@ class RayEvaluator(Evaluator):
                 self._ray.kill(worker)
         self.workers = []
         self._alive = []
-
-    def worker_pids(self) -> list[int]:
-        """Process ids of the live workers."""
-        return list(self._ray.get([self.workers[i].pid.remote() for i in self._alive], timeout=self.timeout))
 
     def __enter__(self) -> RayEvaluator:
         return self

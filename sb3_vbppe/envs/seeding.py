@@ -10,7 +10,7 @@ generator per seed costs about 13 µs, which on a Ray worker of numpy pendulums 
 ``np.random.default_rng`` for thousands of seeds.
 
 Only non-negative seeds below ``2**32`` (one 32-bit entropy word) are supported, which covers the job seeds
-(``< 2**31``) of :mod:`sb3_vbppe.common.evaluation`.
+(``< 2**31``) of :mod:`sb3_vbppe.rollout.engine`.
 """
 
 from __future__ import annotations

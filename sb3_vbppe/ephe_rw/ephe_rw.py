@@ -11,9 +11,9 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.common.distributions import DiagonalGaussian, SearchDistribution
-from sb3_vbppe.common.evaluation import Evaluator
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy
 from sb3_vbppe.common.validation import check_real
+from sb3_vbppe.rollout.evaluator import Evaluator
 
 SelfEPHERW = TypeVar("SelfEPHERW", bound="EPHERW")
 

@@ -13,7 +13,6 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.common.distributions import DiagonalStudentT, SearchDistribution
-from sb3_vbppe.common.evaluation import Evaluator
 from sb3_vbppe.common.normal_gamma import (
     EQ6_SCALES,
     Eq6Scale,
@@ -22,6 +21,7 @@ from sb3_vbppe.common.normal_gamma import (
     mean_reward_posterior,
 )
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy
+from sb3_vbppe.rollout.evaluator import Evaluator
 
 SelfVBPPE = TypeVar("SelfVBPPE", bound="VBPPE")
 

@@ -39,7 +39,7 @@ class IterationTrialEvalCallback(TrialEvalCallback):
     def _iteration(self) -> int | None:
         """The model's completed iterations, or ``None`` for a model of another algorithm."""
         if isinstance(self.model, ParameterExplorationAlgorithm):
-            return int(self.model._n_updates)
+            return int(self.model.n_iterations)
         return None
 
     def _on_step(self) -> bool:

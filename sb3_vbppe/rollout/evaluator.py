@@ -1,0 +1,92 @@
+"""
+The evaluator seam: who runs an iteration's ``J * K`` episodes (Algorithm 1, lines 5-7).
+
+An :class:`Evaluator` receives a :class:`PopulationRequest` (the policy's network, the candidates ``(J, D)``, ``K``,
+the iteration's env seed drawn from the model's own generator, and the learner's VecEnv) and a
+:class:`~sb3_vbppe.rollout.protocols.RolloutSink`, which it feeds with the env steps taken and the episodes finished
+as it goes. It returns one :class:`~sb3_vbppe.rollout.engine.PopulationResult` (the raw returns and lengths ``(J, K)``),
+or ``None`` when the sink's callback stops training. It never sees the algorithm.
+
+* :class:`InProcessEvaluator` (the default) is :func:`~sb3_vbppe.rollout.engine.run_vec_env` on the learner's VecEnv,
+  seeded once per iteration, reporting every VecEnv step.
+* :class:`~sb3_vbppe.distributed.RayEvaluator` runs the jobs on Ray actors
+  (:func:`~sb3_vbppe.rollout.engine.run_jobs`), each from its own seed, reporting once per batch of finished jobs.
+
+Models hold no evaluator when saved, as they hold no env: ``load(path, evaluator=...)`` attaches one.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_vbppe.rollout.engine import PopulationResult, run_vec_env
+from sb3_vbppe.rollout.protocols import RolloutPolicy, RolloutSink
+
+
+@dataclass(frozen=True)
+class PopulationRequest:
+    """One iteration's evaluation, as the algorithm asks for it."""
+
+    #: the network the candidates parameterise (its architecture and frozen observation normalisation)
+    policy: RolloutPolicy
+    #: parameter vectors ``(J, D)``, float32
+    candidates: np.ndarray
+    #: ``K``, episodes per candidate
+    n_episodes: int
+    #: the iteration's env seed, drawn from the model's generator
+    env_seed: int
+    #: the learner's VecEnv (``None`` when the model has none)
+    env: VecEnv | None = None
+
+    @property
+    def n_candidates(self) -> int:
+        """``J``."""
+        return int(self.candidates.shape[0])
+
+    @property
+    def n_jobs(self) -> int:
+        """``J * K``, the iteration's episodes."""
+        return self.n_candidates * int(self.n_episodes)
+
+
+class Evaluator(ABC):
+    """Runs the ``J * K`` episodes of one iteration (see the module docstring)."""
+
+    @abstractmethod
+    def evaluate(self, request: PopulationRequest, sink: RolloutSink) -> PopulationResult | None:
+        """
+        Run ``K`` complete episodes with each of the ``J`` candidates.
+
+        :param request: the candidates, ``K``, the env seed, the policy and the learner's env
+        :param sink: fed with the env steps and finished episodes as they come in
+        :return: the returns and lengths, or ``None`` if the sink's callback stopped training
+        """
+
+    def check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:  # noqa: B027
+        """Raise ``ValueError`` if this evaluator's envs do not have these (the learner's) spaces."""
+
+    @property
+    def needs_learner_env(self) -> bool:
+        """Whether the episodes run on the model's own env (then ``learn`` needs one)."""
+        return False
+
+    def close(self) -> None:  # noqa: B027
+        """Release what the evaluator holds (workers, envs)."""
+
+
+class InProcessEvaluator(Evaluator):
+    """The batched rollout of :func:`~sb3_vbppe.rollout.engine.run_vec_env` on the learner's VecEnv."""
+
+    @property
+    def needs_learner_env(self) -> bool:
+        return True
+
+    def evaluate(self, request: PopulationRequest, sink: RolloutSink) -> PopulationResult | None:
+        if request.env is None:
+            raise ValueError("the in-process evaluator runs the episodes on the model's env, and this model has none")
+        return run_vec_env(request.policy, request.env, request.candidates, request.n_episodes, request.env_seed, sink)
