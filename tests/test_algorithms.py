@@ -517,3 +517,40 @@ def _saved(model):
     model.save(buffer)
     buffer.seek(0)
     return buffer
+
+
+def test_an_evaluator_of_the_0_2_0_interface_still_works_with_a_warning():
+    """evaluate(algo, candidates, n_episodes, callback, env_seed) with the 0.2.0 helpers: the same run as in-process."""
+    import warnings
+
+    from sb3_vbppe.common.evaluation import report_finished_episodes
+    from sb3_vbppe.envs import make_vec_pendulum
+    from sb3_vbppe.rollout import Evaluator, PopulationResult
+
+    class OldStyle(Evaluator):
+        def __init__(self, env):
+            self.env = env
+
+        def evaluate(self, algo, candidates, n_episodes, callback, env_seed):
+            from sb3_vbppe.common.rollout import evaluate_population
+
+            return evaluate_population(algo, self.env, candidates, n_episodes, callback, env_seed)
+
+    class CountsOnly(Evaluator):
+        def evaluate(self, algo, candidates, n_episodes, callback, env_seed):
+            infos = [{"episode": {"r": -1.0, "l": 2, "t": 0.0}}] * (candidates.shape[0] * n_episodes)
+            assert report_finished_episodes(algo, callback, 2 * len(infos), infos)
+            shape = (candidates.shape[0], n_episodes)
+            return PopulationResult(-np.ones(shape), np.full(shape, 2))
+
+    reference = VBPPE("MlpPolicy", make_vec_pendulum(16), seed=0, **SMALL).learn(2 * 3200, log_interval=None)
+    with pytest.warns(DeprecationWarning, match="0.2.0 signature"):
+        old = VBPPE("MlpPolicy", make_vec_pendulum(16), seed=0, evaluator=OldStyle(make_vec_pendulum(16)), **SMALL)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        old.learn(2 * 3200, log_interval=None)
+        counted = VBPPE("MlpPolicy", "Pendulum-v1", seed=0, evaluator=CountsOnly(), **SMALL).learn(64, log_interval=None)
+    for key, value in reference.search_distribution.state_dict().items():
+        assert th.equal(value, old.search_distribution.state_dict()[key]), key
+    assert old.num_timesteps == reference.num_timesteps
+    assert counted.num_timesteps == 64 and counted.n_iterations == 2 and len(counted.ep_info_buffer) == 32

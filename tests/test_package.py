@@ -85,3 +85,89 @@ def test_readme_links_the_reading_of_the_paper_and_its_sections_exist():
             unresolved += [f"{name}: {title!r}" for title in (first, second) if title and title not in titles]
         unresolved += [f"{name}: §{n}" for n in re.findall(r"docs/algorithm\.md §(\d+(?:\.\d+)?)", flat) if n not in numbers]
     assert not unresolved, "sections of docs/algorithm.md that do not exist:\n" + "\n".join(unresolved)
+
+
+# --- the module graph ------------------------------------------------------------------------------------------------
+
+
+def _package_imports() -> dict[str, set[str]]:
+    """Module -> the package's modules it imports anywhere (top level, ``TYPE_CHECKING`` blocks, inside functions)."""
+    import ast
+
+    package = ROOT / "sb3_vbppe"
+    modules = {
+        ".".join(path.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__"): path
+        for path in package.rglob("*.py")
+    }
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        targets: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                candidates = [f"{node.module}.{alias.name}" for alias in node.names] + [node.module]
+            elif isinstance(node, ast.Import):
+                candidates = [alias.name for alias in node.names]
+            else:
+                continue
+            targets |= {c for c in candidates if c in modules and c != name}
+        graph[name] = targets
+    return graph
+
+
+def test_no_import_cycles():
+    """Not even through TYPE_CHECKING or function-level imports, except the deprecated shims' lazy ones."""
+    graph = _package_imports()
+    shims = {"sb3_vbppe.common.rollout", "sb3_vbppe.common.evaluation"}  # import the algorithm lazily, for 0.2.0 callers
+    state: dict[str, int] = {}
+    cycles = []
+
+    def visit(node: str, path: list[str]) -> None:
+        state[node] = 1
+        for target in sorted(graph[node]):
+            if node in shims:
+                continue
+            if state.get(target) == 1:
+                cycles.append([*path[path.index(target) :], target] if target in path else [node, target])
+            elif target not in state:
+                visit(target, [*path, target])
+        state[node] = 2
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [module])
+    # A package's __init__ re-exporting its submodules is not a cycle of the code.
+    cycles = [c for c in cycles if not all(m == c[0] or m.startswith(c[0] + ".") or c[0].startswith(m) for m in c)]
+    assert not cycles, cycles
+
+
+def test_the_engine_does_not_import_the_algorithms():
+    graph = _package_imports()
+    algorithm = ("sb3_vbppe.common.base", "sb3_vbppe.common.policies", "sb3_vbppe.vbppe", "sb3_vbppe.ephe_rw")
+    for module, targets in graph.items():
+        if module.startswith("sb3_vbppe.rollout"):
+            assert not [t for t in targets if t.startswith(algorithm) or t.startswith("sb3_vbppe.distributed")], module
+
+
+# --- names kept for one release ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("old", "name", "new"),
+    [
+        ("sb3_vbppe.common.batched", "BatchedNetwork", "sb3_vbppe.rollout"),
+        ("sb3_vbppe.common.rollout", "EpisodeScheduler", "sb3_vbppe.rollout"),
+        ("sb3_vbppe.common.evaluation", "Evaluator", "sb3_vbppe.rollout"),
+        ("sb3_vbppe.common.evaluation", "PopulationResult", "sb3_vbppe.rollout"),
+        ("sb3_vbppe.common.evaluation", "job_seeds", "sb3_vbppe.rollout"),
+        ("sb3_vbppe.distributed.jobs", "run_jobs", "sb3_vbppe.rollout"),
+        ("sb3_vbppe.distributed.jobs", "make_slots", "sb3_vbppe.rollout"),
+    ],
+)
+def test_moved_names_warn_and_still_work(old, name, new):
+    import importlib
+
+    with pytest.warns(DeprecationWarning, match=f"{old}.{name} moved"):
+        value = getattr(importlib.import_module(old), name)
+    assert value is getattr(importlib.import_module(new), name)
+    with pytest.raises(AttributeError, match="no attribute"):
+        _ = importlib.import_module(old).no_such_name
