@@ -24,7 +24,8 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_vbppe import IterationCallback
 
 #: The archive of a results folder's per-run files (curves and logs), beside its tables and figures.
 ARCHIVE = "runs.tar.xz"
@@ -51,23 +52,16 @@ def run_all(jobs: Sequence[Any], run_one: Callable[[Any], str], workers: int) ->
     print(f"all runs finished in {time.time() - start:.0f} s wall-clock", flush=True)
 
 
-class IterationEnd(BaseCallback):
-    """Calls ``record()`` once after every completed iteration (at the next rollout's start; the last one is left to
-    the caller, after ``learn``)."""
+class EachIteration(IterationCallback):
+    """Calls ``record(model)`` after every completed iteration, the last one included (``model.last_iteration``)."""
 
-    def __init__(self, record: Callable[[], None]) -> None:
+    def __init__(self, record: Callable[[Any], None]) -> None:
         super().__init__()
         self.record = record
-        self.seen = 0
 
-    def _on_step(self) -> bool:
+    def _on_iteration_end(self) -> bool:
+        self.record(self.model)
         return True
-
-    def _on_rollout_start(self) -> None:
-        completed = int(self.model._n_updates)  # type: ignore[attr-defined]
-        if completed > self.seen:
-            self.seen = completed
-            self.record()
 
 
 def read_curve(file: IO[str] | Path) -> dict[str, np.ndarray]:

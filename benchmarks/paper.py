@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks._runs import IterationEnd, finished_runs, last_100, load_curves, run_all, write_rows
+from benchmarks._runs import EachIteration, finished_runs, last_100, load_curves, run_all, write_rows
 
 RESULTS = Path(__file__).resolve().parent / "results" / "paper"
 ITERATION_STEPS = 26 * 26 * 200
@@ -85,14 +85,13 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
     )
     rows: list[dict[str, Any]] = []
 
-    def record() -> None:
-        solution = model._last_solution
-        assert solution is not None and model._last_returns is not None
-        iteration = model._n_updates
+    def record(model: Any) -> None:
+        last = model.last_iteration
+        solution, iteration = last.solution, last.iteration
         row: dict[str, Any] = dict(
             iteration=iteration,
-            timesteps=model.num_timesteps,
-            population_return=float(model._last_returns.mean()),
+            timesteps=last.num_timesteps,
+            population_return=float(last.returns.mean()),
             entropy_per_param=model.search_distribution.entropy_per_param(),
             beta=solution.beta,
             c1=solution.c1,
@@ -116,8 +115,7 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
             )
 
     start = time.time()
-    model.learn(iterations * ITERATION_STEPS, callback=IterationEnd(record), log_interval=10, tb_log_name=f"{run}_seed{seed}")
-    record()  # the last iteration
+    model.learn(iterations * ITERATION_STEPS, callback=EachIteration(record), log_interval=10, tb_log_name=f"{run}_seed{seed}")
     elapsed = time.time() - start
     curves = out / "curves"
     curves.mkdir(parents=True, exist_ok=True)

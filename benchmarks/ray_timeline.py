@@ -34,14 +34,30 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 
-from benchmarks.scaling import PENDULUM, RolloutTimer
+from benchmarks.scaling import PENDULUM
 from sb3_vbppe import VBPPE
-from sb3_vbppe.distributed.jobs import ChunkResult, PendulumSlots, run_jobs
 from sb3_vbppe.distributed.ray_evaluator import RolloutWorker
+from sb3_vbppe.rollout import ChunkResult, PendulumSlots, run_jobs
 
 N_EPISODES = 26
 POLICY_KWARGS: dict[str, Any] = PENDULUM["policy_kwargs"]
+
+
+class RolloutClock(BaseCallback):
+    """Notes when each iteration's evaluation starts and ends (``on_rollout_start`` / ``_end``), on the probe's clock."""
+
+    start = end = 0.0
+
+    def _on_rollout_start(self) -> None:
+        self.start = time.perf_counter()
+
+    def _on_rollout_end(self) -> None:
+        self.end = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        return True
 
 
 class TimedWorker(RolloutWorker):
@@ -120,7 +136,7 @@ def timeline(args: argparse.Namespace) -> dict[str, float]:
             return get if name == "get" else getattr(ray, name)
 
     evaluator._ray = _Ray()
-    clock = RolloutTimer()
+    clock = RolloutClock()
 
     model = VBPPE(
         "MlpPolicy", "Pendulum-v1", evaluator=evaluator, population_size=args.population, policy_kwargs=POLICY_KWARGS, seed=0

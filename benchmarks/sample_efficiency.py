@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks._runs import IterationEnd, finished_runs, load_curves, run_all, write_rows
+from benchmarks._runs import EachIteration, finished_runs, load_curves, run_all, write_rows
 
 RESULTS = Path(__file__).resolve().parent / "results" / "sample_efficiency"
 EPISODE_STEPS = 200
@@ -100,13 +100,13 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
     marks = sorted({*range(eval_every, budget + 1, eval_every), *BUDGETS})
     pending = [m for m in marks if m <= budget]
 
-    def record() -> None:
-        assert model._last_returns is not None
+    def record(model: Any) -> None:
+        last = model.last_iteration
         row: dict[str, Any] = dict(
-            iteration=model._n_updates,
-            timesteps=model.num_timesteps,
+            iteration=last.iteration,
+            timesteps=last.num_timesteps,
             u_star="",
-            population_return=float(model._last_returns.mean()),
+            population_return=float(last.returns.mean()),
             entropy_per_param=model.search_distribution.entropy_per_param(),
         )
         if pending and model.num_timesteps >= pending[0]:
@@ -117,8 +117,7 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
         rows.append(row)
 
     start = time.time()
-    model.learn(budget, callback=IterationEnd(record), log_interval=None)
-    record()
+    model.learn(budget, callback=EachIteration(record), log_interval=None)
     elapsed = time.time() - start
     curves = out / "curves"
     curves.mkdir(parents=True, exist_ok=True)

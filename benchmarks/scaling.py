@@ -41,7 +41,6 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_vbppe import VBPPE
@@ -49,29 +48,6 @@ from sb3_vbppe.envs import make_vec_pendulum
 
 HOPPER = dict(population_size=32, n_eval_episodes=4, init_std=0.5, policy_kwargs=dict(net_arch=[32, 32]))
 PENDULUM: dict[str, Any] = dict(policy_kwargs=dict(net_arch=[40, 40], activation_fn=th.nn.Tanh))
-
-
-class RolloutTimer(BaseCallback):
-    """Times each iteration's evaluation of the population: ``start`` and ``end`` at ``on_rollout_start`` / ``_end``."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.start = 0.0
-        self.end = 0.0
-
-    @property
-    def seconds(self) -> float:
-        """The last evaluation's duration."""
-        return self.end - self.start
-
-    def _on_rollout_start(self) -> None:
-        self.start = time.perf_counter()
-
-    def _on_rollout_end(self) -> None:
-        self.end = time.perf_counter()
-
-    def _on_step(self) -> bool:
-        return True
 
 
 def timed_learn(model: VBPPE, iterations: int, evaluator: Any = None) -> dict[str, float]:
@@ -83,14 +59,14 @@ def timed_learn(model: VBPPE, iterations: int, evaluator: Any = None) -> dict[st
     """
     model.learn(1, log_interval=None)  # warm-up: one iteration
     overheads, busiest, rollouts, learner = [], [], [], []
-    timer = RolloutTimer()
     steps = model.num_timesteps
     start = time.perf_counter()
     for _ in range(iterations):
         begin = time.perf_counter()
-        model.learn(1, callback=timer, reset_num_timesteps=False, log_interval=None)
-        rollouts.append(timer.seconds)
-        learner.append(time.perf_counter() - begin - timer.seconds)
+        model.learn(1, reset_num_timesteps=False, log_interval=None)
+        assert model.last_iteration is not None
+        rollouts.append(model.last_iteration.rollout_seconds)
+        learner.append(time.perf_counter() - begin - model.last_iteration.rollout_seconds)
         if evaluator is not None:
             timing = evaluator.last_timing
             overheads.append(timing["wall"] - timing["busiest_worker"])

@@ -27,8 +27,8 @@ def population_returns(job: tuple[int, int, int]) -> np.ndarray:
     returns = []
     for _ in range(iterations):
         model.learn(ITERATION_STEPS, reset_num_timesteps=False, log_interval=None)
-        assert model._last_returns is not None
-        returns.append(float(model._last_returns.mean()))
+        assert model.last_iteration is not None
+        returns.append(float(model.last_iteration.returns.mean()))
     return np.array(returns)
 
 

@@ -32,15 +32,14 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_vbppe.common.base as base_module
+from benchmarks._runs import EachIteration
 from sb3_vbppe import EPHERW, VBPPE
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
-from sb3_vbppe.common.batched import BatchedNetwork
-from sb3_vbppe.common.rollout import _ParameterLayout
 from sb3_vbppe.envs import make_vec_pendulum
+from sb3_vbppe.rollout import BatchedNetwork, VecEnvLayout
 
 J = K = 26
 EPISODE = 200
@@ -71,7 +70,7 @@ def rate_bare_ceiling(rounds: int) -> float:
     env, policy = model.env, model.policy
     assert env is not None
     candidates = model.search_distribution.sample(J, model.rng.generator).float()
-    layout = _ParameterLayout(policy, candidates, K, np.repeat(np.arange(J), K))
+    layout = VecEnvLayout(policy, candidates.numpy(), K, np.repeat(np.arange(J), K))
     obs = env.reset()
     start = time.perf_counter()
     for _ in range(rounds * EPISODE):
@@ -135,21 +134,8 @@ class _Timer:
 
         return timed
 
-
-class _IterationClock(BaseCallback):
-    def __init__(self, timer: _Timer) -> None:
-        super().__init__()
-        self.timer = timer
-        self.rollout_start = 0.0
-
-    def _on_step(self) -> bool:
-        return True
-
-    def _on_rollout_start(self) -> None:
-        self.rollout_start = time.perf_counter()
-
-    def _on_rollout_end(self) -> None:
-        self.timer.totals["rollout (all)"] += time.perf_counter() - self.rollout_start
+    def add(self, category: str, seconds: float) -> None:
+        self.totals[category] += seconds
 
 
 def breakdown(algo: type[ParameterExplorationAlgorithm], iterations: int) -> dict[str, float]:
@@ -175,7 +161,8 @@ def breakdown(algo: type[ParameterExplorationAlgorithm], iterations: int) -> dic
     model._reward_estimate = timer.wrap("update: reward posterior", model._reward_estimate)  # type: ignore[method-assign]
     try:
         start = time.perf_counter()
-        model.learn(iterations * ITERATION_STEPS, callback=_IterationClock(timer), log_interval=None)
+        clock = EachIteration(lambda model: timer.add("rollout (all)", model.last_iteration.rollout_seconds))
+        model.learn(iterations * ITERATION_STEPS, callback=clock, log_interval=None)
         total = time.perf_counter() - start
     finally:
         base_module.solve_temperature = original_solve

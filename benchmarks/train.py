@@ -22,16 +22,15 @@ import time
 from pathlib import Path
 
 import torch as th
-from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_vbppe import EPHERW, VBPPE
+from sb3_vbppe import EPHERW, VBPPE, IterationCallback
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.envs import evaluate_pendulum, make_vec_pendulum
 
 ITERATION_STEPS = 26 * 26 * 200
 
 
-class PrintProgress(BaseCallback):
+class PrintProgress(IterationCallback):
     """Print one line every ``every`` iterations: population mean return, entropy per parameter, beta, ESS."""
 
     def __init__(self, every: int, iterations: int) -> None:
@@ -40,20 +39,18 @@ class PrintProgress(BaseCallback):
         self.iterations = iterations
         self.start = time.time()
 
-    def _on_step(self) -> bool:
-        return True
-
-    def _on_rollout_start(self) -> None:
+    def _on_iteration_end(self) -> bool:
         model = self.model
         assert isinstance(model, ParameterExplorationAlgorithm)
-        done = model._n_updates
-        if done and (done % self.every == 0) and model._last_returns is not None and model._last_solution is not None:
+        last = model.last_iteration
+        if last is not None and last.iteration % self.every == 0:
             print(
-                f"iteration {done:5d}/{self.iterations}  population return {model._last_returns.mean():8.1f}  "
-                f"entropy/param {model.search_distribution.entropy_per_param():7.3f}  beta {model._last_solution.beta:9.3g}  "
-                f"ESS {model._last_solution.ess:5.1f}  [{time.time() - self.start:6.1f} s]",
+                f"iteration {last.iteration:5d}/{self.iterations}  population return {last.returns.mean():8.1f}  "
+                f"entropy/param {model.search_distribution.entropy_per_param():7.3f}  beta {last.beta:9.3g}  "
+                f"ESS {last.ess:5.1f}  [{time.time() - self.start:6.1f} s]",
                 flush=True,
             )
+        return True
 
 
 def main() -> None:
@@ -79,7 +76,7 @@ def main() -> None:
     start = time.time()
     model.learn(args.iterations * ITERATION_STEPS, callback=PrintProgress(args.print_every, args.iterations), log_interval=1)
     elapsed = time.time() - start
-    print(f"trained {model._n_updates} iterations ({model.num_timesteps:.3g} steps) in {elapsed:.0f} s")
+    print(f"trained {model.n_iterations} iterations ({model.num_timesteps:.3g} steps) in {elapsed:.0f} s")
 
     u_star = evaluate_pendulum(model, 100, seed=10_000 + args.seed)
     with model.policy.mean_parameters():
