@@ -191,7 +191,7 @@ class ParameterPolicy(BasePolicy):
     def _activate(self, hidden: th.Tensor, activation_fn: type[nn.Module]) -> th.Tensor:
         """
         Apply the activation; in place through numpy for CPU tensors outside autograd when numpy has the function
-        (numpy's float32 tanh is several times faster than torch's on the CPU builds measured here).
+        (numpy's float32 tanh is faster than torch's on CPU builds; ``benchmarks/throughput.py`` times the forward).
         """
         numpy_fn = NUMPY_ACTIVATIONS.get(activation_fn)
         if numpy_fn is not None and hidden.device.type == "cpu" and not hidden.requires_grad:

@@ -2,7 +2,7 @@
 ``np.random.default_rng(seed).uniform(low, high)`` for many seeds at once, bit for bit.
 
 gymnasium seeds an env's ``reset(seed=s)`` with ``np.random.Generator(PCG64(SeedSequence(s)))``; building one
-generator per seed costs about 13 µs, which on a Ray worker of numpy pendulums is most of a short episode's reset.
+generator per seed is most of the cost of a short episode's reset on a Ray worker of numpy pendulums.
 :func:`seeded_uniform` computes the same first draws for a vector of seeds with numpy integer arithmetic: numpy's
 ``SeedSequence`` hashing (pool of 4 32-bit words, ``generate_state(4, uint64)``), PCG64's seeding
 (``pcg_setseq_128_srandom_r``) and its XSL-RR output, then ``next_double`` and ``low + (high - low) * u`` as numpy's

@@ -4,9 +4,8 @@ The zoo's trial evaluation (``-optimize``) fitted to whole iterations.
 rl_zoo3's ``TrialEvalCallback`` evaluates the model every ``n_timesteps / n_evaluations`` steps and reports the mean
 return to the Optuna trial, which may prune it. VBPPE and EPHE-RW change the model only at the end of an iteration of
 ``J * K`` episodes, which can be longer than that interval (and than the whole budget of a short trial): every
-evaluation inside one iteration would evaluate the same model again (29 evaluations of the initial model in a
-20,000-step MountainCar trial whose first iteration took 590,000 steps, 80% of the trial's time), and the value of the
-trial would be that of the model before the last update. :class:`IterationTrialEvalCallback` keeps the zoo's
+evaluation inside one iteration would evaluate the same model again, and the value of the trial would be that of the
+model before the last update. :class:`IterationTrialEvalCallback` keeps the zoo's
 schedule of reports and pruning decisions but evaluates each model once, and evaluates the final model when training
 ends, so a trial's value is that of the model ``learn`` returns. Other algorithms get rl_zoo3's behaviour unchanged.
 """
