@@ -46,6 +46,7 @@ from sb3_vbppe.common.distributions import DeferredSample, SearchDistribution
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy, check_spaces
 from sb3_vbppe.common.record import IterationRecord, notify_iteration_end
 from sb3_vbppe.common.reuse import ReuseBuffer, weigh_samples
+from sb3_vbppe.common.reward_models import RewardEstimate
 from sb3_vbppe.common.temperature import solve_temperature
 from sb3_vbppe.common.validation import check_int, check_real
 from sb3_vbppe.rollout.engine import PopulationResult
@@ -144,6 +145,11 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         logged returns): a candidate's fitness is ``return + alive_bonus_offset * episode_length``, as sb3-contrib's
         ARS does; ``-1`` cancels the per-step alive bonus of Hopper and Walker2d (ARS, Mania et al. 2018, section 4).
         0 (default): the raw return, the paper's fitness
+    :param mirrored_sampling: draw the candidates in antithetic pairs ``loc +- scale * t`` (Brockhoff et al. 2010);
+        needs an even ``population_size``; off by default (the paper draws them independently)
+    :param common_random_numbers: all candidates of an iteration start their ``K`` episodes from the same ``K``
+        initial-state seeds, so their returns differ by their parameters, not by their luck; in process it needs
+        ``n_envs = J * K`` (every episode starts at the iteration's seeded reset); off by default
     :param policy_kwargs: passed to the policy (``net_arch``, ``activation_fn``)
     :param stats_window_size: episodes averaged for ``rollout/ep_rew_mean`` and ``rollout/ep_len_mean``
     :param tensorboard_log: TensorBoard log folder (``None``: no TensorBoard)
@@ -175,6 +181,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         reuse_iterations: int = 0,
         normalize_observations: bool = False,
         alive_bonus_offset: float = 0.0,
+        mirrored_sampling: bool = False,
+        common_random_numbers: bool = False,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -194,6 +202,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.reuse_iterations = reuse_iterations
         self.normalize_observations = normalize_observations
         self.alive_bonus_offset = alive_bonus_offset
+        self.mirrored_sampling = mirrored_sampling
+        self.common_random_numbers = common_random_numbers
         self._validate_hyperparameters()
         if reuse_iterations and normalize_observations:
             warnings.warn(
@@ -244,9 +254,14 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         check_real("init_std", self.init_std, low=0.0, low_inclusive=False)
         check_int("ensemble_size", self.ensemble_size, low=0)
         check_int("reuse_iterations", self.reuse_iterations, low=0)
-        if not isinstance(self.normalize_observations, bool):
-            raise TypeError(f"normalize_observations must be a bool, got {self.normalize_observations!r}")
+        for name in ("normalize_observations", "mirrored_sampling", "common_random_numbers"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
         check_real("alive_bonus_offset", self.alive_bonus_offset)
+        if self.mirrored_sampling and self.population_size % 2:
+            raise ValueError(
+                f"mirrored_sampling draws the candidates in pairs: population_size must be even, got {self.population_size}"
+            )
 
     def _check_n_envs(self, env: VecEnv) -> None:
         n_jobs = int(self.population_size) * int(self.n_eval_episodes)
@@ -294,13 +309,26 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     def _reward_estimate(self, returns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-candidate ``(r_tilde, v_tilde)``, each ``(J,)``, from the returns ``(J, K)`` (Algorithm 1, line 8)."""
 
+    def _estimate_rewards(self, theta: np.ndarray, fitness: np.ndarray) -> RewardEstimate:
+        """
+        The reward model's seam (Algorithm 1, line 8): ``(r_tilde, v_tilde)`` of the candidates ``theta`` ``(J, D)``
+        from their fitness ``(J, K)``; by default :meth:`_reward_estimate` of the fitness alone. A model with data of
+        its own keeps it in a module listed by :meth:`_search_state_modules`, so it is saved and rolled back.
+        """
+        r_tilde, v_tilde = self._reward_estimate(fitness)
+        return RewardEstimate(r_tilde, v_tilde)
+
+    def _search_state_modules(self) -> dict[str, nn.Module]:
+        """The modules besides the distribution and the generator that belong to the search state (saved, rolled back)."""
+        return {} if self.reuse_buffer is None else {"reuse_buffer": self.reuse_buffer}
+
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        modules = ["policy", "search_distribution", "rng"]
-        return ([*modules, "reuse_buffer"] if self.reuse_buffer is not None else modules), []
+        return ["policy", "search_distribution", "rng", *self._search_state_modules()], []
 
     def _excluded_save_params(self) -> list[str]:
-        # Models hold no evaluator, as they hold no env: load(path, evaluator=...) attaches one.
-        return [*super()._excluded_save_params(), "evaluator", "reuse_buffer"]
+        # Models hold no evaluator, as they hold no env: load(path, evaluator=...) attaches one. The search-state
+        # modules go with the torch state dicts.
+        return [*super()._excluded_save_params(), "evaluator", "reuse_buffer", "reward_buffer"]
 
     def set_evaluator(self, evaluator: Evaluator | None) -> None:
         """
@@ -326,6 +354,22 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
                 stacklevel=2,
             )
         self.evaluator = evaluator
+        self._check_common_random_numbers()
+
+    def _check_common_random_numbers(self) -> None:
+        """In process, common random numbers need every episode to start at the iteration's seeded reset."""
+        if not self.common_random_numbers:
+            return
+        if self._legacy_evaluator:
+            raise ValueError("common_random_numbers needs an evaluator of the current interface (request, sink)")
+        if self.env is None or self.evaluator is not None:
+            return
+        n_jobs = int(self.population_size) * int(self.n_eval_episodes)
+        if self.env.num_envs != n_jobs:
+            raise ValueError(
+                f"common_random_numbers in process needs n_envs = population_size * n_eval_episodes = {n_jobs} (every "
+                f"episode from the iteration's seeded reset), got n_envs={self.env.num_envs}; or use a RayEvaluator"
+            )
 
     @property
     def n_iterations(self) -> int:
@@ -348,6 +392,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self._check_n_envs(env)
         self.n_envs = env.num_envs
         super().set_env(env, force_reset)
+        self._check_common_random_numbers()
 
     # --- one iteration ----------------------------------------------------------------------------------------------
 
@@ -366,7 +411,10 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         return dict(
             distribution={k: v.clone() for k, v in self.search_distribution.state_dict().items()},
             policy=self.policy.snapshot(),
-            reuse=None if self.reuse_buffer is None else {k: v.clone() for k, v in self.reuse_buffer.state_dict().items()},
+            modules={
+                name: {k: v.clone() for k, v in module.state_dict().items()}
+                for name, module in self._search_state_modules().items()
+            },
             n_updates=self._n_updates,
             last=self._last_iteration,
         )
@@ -374,8 +422,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     def _restore(self, snapshot: dict[str, Any]) -> None:
         self.search_distribution.load_state_dict(snapshot["distribution"])
         self.policy.restore(snapshot["policy"])
-        if self.reuse_buffer is not None:
-            self.reuse_buffer.load_state_dict(snapshot["reuse"])
+        for name, module in self._search_state_modules().items():
+            module.load_state_dict(snapshot["modules"][name])
         self.rng.rollback()  # num_timesteps is not rolled back: the steps were taken
         self._n_updates = snapshot["n_updates"]
         self._last_iteration = snapshot["last"]
@@ -398,7 +446,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         start = time.perf_counter()
         generator = self.rng.generator
         # Lines 2-4: sample theta_1..theta_J and keep log p(theta_j).
-        theta = self.search_distribution.sample(self.population_size, generator)
+        theta = self.search_distribution.sample(self.population_size, generator, mirrored=self.mirrored_sampling)
         log_prob = self.search_distribution.log_prob(theta).numpy()
         env_seed = int(th.randint(0, ENV_SEED_HIGH, (1,), generator=generator))
 
@@ -412,8 +460,10 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         callback.on_rollout_end()
         self._check_returns(result.returns)
 
-        # Line 8: mean-reward posterior per candidate (eqs. 7, 8), of the returns or the offset fitness.
-        r_tilde, v_tilde = self._reward_estimate(self._fitness(result.returns, result.lengths))
+        # Line 8: mean-reward posterior per candidate (eqs. 7, 8, or the reward regression), of the returns or the
+        # offset fitness.
+        estimate = self._estimate_rewards(theta.numpy(), self._fitness(result.returns, result.lengths))
+        r_tilde, v_tilde = estimate.r_tilde, estimate.v_tilde
         # Lines 10-12: c2, beta, c1 and the weights (eqs. 10-14), with any reused samples (section V.A).
         weighted = weigh_samples(
             self.reuse_buffer,
@@ -436,12 +486,15 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self._last_iteration = IterationRecord(
             iteration=self._n_updates,
             num_timesteps=self.num_timesteps,
+            theta=theta.numpy(),
             returns=result.returns,
             lengths=result.lengths,
             r_tilde=r_tilde,
             v_tilde=v_tilde,
             solution=solution,
             n_reused=weighted.n_reused,
+            reward_fallback=estimate.fallback,
+            reward_diagnostics=dict(estimate.diagnostics),
             rollout_seconds=rollout_seconds,
             update_seconds=time.perf_counter() - start - rollout_seconds,
         )
@@ -459,6 +512,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             n_episodes=self.n_eval_episodes,
             env_seed=env_seed,
             env=self.env,
+            common_random_numbers=self.common_random_numbers,
         )
         return evaluator.evaluate(request, _TrainingSink(self, callback))
 
@@ -641,6 +695,10 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             self.logger.record("train/solve_status", record.status, exclude="tensorboard")
             self.logger.record("train/reward_mean", float(np.mean(record.r_tilde)))
             self.logger.record("train/reward_var_mean", float(np.mean(record.v_tilde)))
+            for key, value in record.reward_diagnostics.items():
+                self.logger.record(f"train/reward_model/{key}", value)
+            if record.reward_fallback is not None:
+                self.logger.record("train/reward_model/fallback", record.reward_fallback, exclude="tensorboard")
         histograms = ("stdout", "log", "json", "csv")
         log_scale = self.search_distribution.log_scale()
         self.logger.record("train/log_scale_min", float(log_scale.min()))

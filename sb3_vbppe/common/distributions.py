@@ -152,9 +152,27 @@ class SearchDistribution(nn.Module, ABC):
     def clone(self) -> SearchDistribution:
         """A new distribution of this class with a copy of this one's state."""
 
+    def sample(self, n: int, generator: th.Generator | None = None, mirrored: bool = False) -> th.Tensor:
+        """
+        Draw ``n`` parameter vectors, float64 of shape ``(n, D)``.
+
+        With ``mirrored`` (antithetic sampling, Brockhoff et al. 2010) ``n`` must be even: ``n / 2`` standard draws
+        ``t`` give the pairs ``loc + scale * t`` and ``loc - scale * t`` (rows ``2i`` and ``2i + 1``). Each row is
+        still distributed as the distribution itself (it is symmetric), so ``log_prob`` and the temperature solve apply
+        unchanged; only the rows' independence is given up.
+        """
+        n = check_int("n", n, low=0)
+        scale = getattr(self, self._scale_name)
+        if not mirrored:
+            return self.loc + scale * self._standard_sample(n, generator)
+        if n % 2:
+            raise ValueError(f"mirrored sampling draws pairs: n must be even, got {n}")
+        half = self._standard_sample(n // 2, generator)
+        return self.loc + scale * th.stack([half, -half], dim=1).reshape(n, self.dim)
+
     @abstractmethod
-    def sample(self, n: int, generator: th.Generator | None = None) -> th.Tensor:
-        """Draw ``n`` parameter vectors, float64 of shape ``(n, D)``."""
+    def _standard_sample(self, n: int, generator: th.Generator | None) -> th.Tensor:
+        """``n`` standard draws ``(n, D)`` (location 0, scale 1), float64."""
 
     @abstractmethod
     def log_prob(self, theta: th.Tensor) -> th.Tensor:
@@ -248,13 +266,10 @@ class DiagonalStudentT(SearchDistribution):
     def clone(self) -> DiagonalStudentT:
         return DiagonalStudentT(float(self.df), self.loc.numpy(), self.scale.numpy(), self.prior, self.eq6_scale)
 
-    def sample(self, n: int, generator: th.Generator | None = None) -> th.Tensor:
-        n = check_int("n", n, low=0)
+    def _standard_sample(self, n: int, generator: th.Generator | None) -> th.Tensor:
         if self.is_gaussian:
-            z = th.randn((n, self.dim), generator=generator, dtype=th.float64)
-        else:
-            z = sample_standard_t(float(self.df), (n, self.dim), generator)
-        return self.loc + self.scale * z
+            return th.randn((n, self.dim), generator=generator, dtype=th.float64)
+        return sample_standard_t(float(self.df), (n, self.dim), generator)
 
     def log_prob(self, theta: th.Tensor) -> th.Tensor:
         return self._torch_dist().log_prob(th.as_tensor(theta, dtype=th.float64)).sum(dim=-1)
@@ -294,9 +309,8 @@ class DiagonalGaussian(SearchDistribution):
     def clone(self) -> DiagonalGaussian:
         return DiagonalGaussian(self.loc.numpy(), self.std.numpy(), self.min_std)
 
-    def sample(self, n: int, generator: th.Generator | None = None) -> th.Tensor:
-        n = check_int("n", n, low=0)
-        return self.loc + self.std * th.randn((n, self.dim), generator=generator, dtype=th.float64)
+    def _standard_sample(self, n: int, generator: th.Generator | None) -> th.Tensor:
+        return th.randn((n, self.dim), generator=generator, dtype=th.float64)
 
     def log_prob(self, theta: th.Tensor) -> th.Tensor:
         dist = th.distributions.Normal(self.loc, self.std, validate_args=False)

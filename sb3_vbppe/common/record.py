@@ -5,7 +5,8 @@ the SB3-style callback hook that runs after each update of the search distributi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
@@ -26,6 +27,7 @@ class IterationRecord:
 
     :ivar iteration: its number, 1 for the first (``model.n_iterations`` right after it)
     :ivar num_timesteps: the model's env-step counter when it completed
+    :ivar theta: the candidates ``(J, D)`` (float64), in the order of the rows below
     :ivar returns: raw, undiscounted episode returns ``(J, K)``
     :ivar lengths: episode lengths ``(J, K)``
     :ivar r_tilde: the posterior mean of each candidate's mean fitness ``(J,)`` (Algorithm 1, line 8)
@@ -33,12 +35,16 @@ class IterationRecord:
     :ivar solution: the temperature solve (eqs. 10-14): ``beta``, ``c1``, ``kl``, ``ess``, ``status`` and the weights
         of all weighted samples (this iteration's candidates first, then any reused ones)
     :ivar n_reused: samples of earlier iterations weighted in this update (``reuse_iterations``)
+    :ivar reward_fallback: the reward model's named fallback, if it took one (``None``: its own estimate)
+    :ivar reward_diagnostics: what the reward model reports of its fit (e.g. the regression's number of points,
+        hyperparameters and fit quality), also logged as ``train/reward_model/<key>``
     :ivar rollout_seconds: wall-clock time of the evaluation (the episodes)
     :ivar update_seconds: wall-clock time of the rest: sampling, the reward estimate, the solve and the update
     """
 
     iteration: int
     num_timesteps: int
+    theta: np.ndarray
     returns: np.ndarray
     lengths: np.ndarray
     r_tilde: np.ndarray
@@ -47,9 +53,11 @@ class IterationRecord:
     n_reused: int
     rollout_seconds: float
     update_seconds: float
+    reward_fallback: str | None = None
+    reward_diagnostics: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name in ("returns", "lengths", "r_tilde", "v_tilde"):
+        for name in ("theta", "returns", "lengths", "r_tilde", "v_tilde"):
             object.__setattr__(self, name, _frozen(getattr(self, name)))
 
     @property

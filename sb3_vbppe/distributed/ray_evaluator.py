@@ -30,7 +30,7 @@ import torch as th
 from gymnasium import spaces
 
 from sb3_vbppe.common.validation import check_int, check_real
-from sb3_vbppe.rollout.engine import ChunkResult, PopulationResult, job_seeds, run_jobs
+from sb3_vbppe.rollout.engine import ChunkResult, PopulationResult, run_jobs
 from sb3_vbppe.rollout.evaluator import Evaluator, PopulationRequest
 from sb3_vbppe.rollout.moments import moments_from_sums
 from sb3_vbppe.rollout.protocols import RolloutSink
@@ -213,7 +213,7 @@ class RayEvaluator(Evaluator):
         start = time.perf_counter()
         worker_seconds: list[tuple[int, float]] = []
         n_candidates, n_episodes, n_jobs = request.n_candidates, request.n_episodes, request.n_jobs
-        seeds = job_seeds(request.env_seed, n_jobs)
+        seeds = request.job_seeds()
         n_chunks = min(n_jobs, self.num_workers * self.chunks_per_worker)
         chunks = deque(np.array_split(np.arange(n_jobs), n_chunks))
         table = np.asarray(request.candidates, dtype=np.float32)

@@ -167,8 +167,22 @@ class VecPendulum(VecEnv):
         self.episode_return[indices] = 0.0
         return self._observe(indices)
 
+    def seed_each(self, seeds: np.ndarray) -> None:
+        """
+        Seed the next :meth:`reset` env by env: env ``i`` starts from the state ``reset(seed=seeds[i])`` of gymnasium's
+        Pendulum-v1 draws (as :meth:`reset_envs`); later resets go on with the shared generator.
+        """
+        seeds = np.asarray(seeds, dtype=np.int64)
+        if seeds.shape != (self.num_envs,):
+            raise ValueError(f"seeds must have one entry per env, shape ({self.num_envs},), got {seeds.shape}")
+        self._seeds_each: np.ndarray | None = seeds
+
     def _reset_envs(self, indices: np.ndarray) -> np.ndarray:
         """New initial states for ``indices``, uniform in ``[-INIT_HIGH, INIT_HIGH]`` as in gymnasium."""
+        seeds_each = getattr(self, "_seeds_each", None)
+        if seeds_each is not None:
+            self._seeds_each = None
+            return self.reset_envs(indices, seeds_each[indices])
         if self._seeds[0] is not None:
             self._rng = np.random.default_rng(self._seeds[0])
             self._reset_seeds()

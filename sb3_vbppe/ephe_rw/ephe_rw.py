@@ -45,6 +45,10 @@ class EPHERW(ParameterExplorationAlgorithm):
     :param alive_bonus_offset: added to each step's reward in the fitness (``return + offset * length``, as ARS's
         ``alive_bonus_offset``; ``-1`` cancels Hopper's and Walker2d's alive bonus); logged returns stay raw; 0
         (default): the paper's fitness
+    :param mirrored_sampling: antithetic pairs of candidates ``loc +- scale * t`` (even ``population_size``); off by
+        default
+    :param common_random_numbers: all candidates of an iteration share the ``K`` initial-state seeds (in process:
+        ``n_envs = J * K``); off by default
     :param policy_kwargs: ``net_arch`` and ``activation_fn``
     :param stats_window_size: window of the episode statistics in the logs
     :param tensorboard_log: TensorBoard log folder
@@ -74,6 +78,8 @@ class EPHERW(ParameterExplorationAlgorithm):
         reuse_iterations: int = 0,
         normalize_observations: bool = False,
         alive_bonus_offset: float = 0.0,
+        mirrored_sampling: bool = False,
+        common_random_numbers: bool = False,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -97,6 +103,8 @@ class EPHERW(ParameterExplorationAlgorithm):
             reuse_iterations=reuse_iterations,
             normalize_observations=normalize_observations,
             alive_bonus_offset=alive_bonus_offset,
+            mirrored_sampling=mirrored_sampling,
+            common_random_numbers=common_random_numbers,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,

@@ -48,12 +48,36 @@ class PopulationResult:
     obs_moments: ObservationMoments | None = None
 
 
-def job_seeds(env_seed: int, n_jobs: int) -> np.ndarray:
+def job_seeds(env_seed: int, n_jobs: int, common_episodes: int | None = None) -> np.ndarray:
     """
     The reset seed of every job of an iteration: ``(env_seed + q) mod 2**31`` for job ``q``, as SB3's VecEnvs seed env
     ``i`` with ``seed + i``. The iteration's ``env_seed`` is drawn from the model's generator, so the seeds are too.
+
+    With common random numbers (``common_episodes=K``) every candidate gets the same ``K`` seeds: job ``q`` (episode
+    ``q % K``) starts from ``(env_seed + q % K) mod 2**31``.
     """
-    return (int(env_seed) + np.arange(n_jobs, dtype=np.int64)) % JOB_SEED_MODULUS
+    jobs = np.arange(n_jobs, dtype=np.int64)
+    if common_episodes is not None:
+        jobs %= int(common_episodes)
+    return (int(env_seed) + jobs) % JOB_SEED_MODULUS
+
+
+def seed_each_env(env: VecEnv, seeds: np.ndarray) -> None:
+    """
+    Seed the next ``reset`` of ``env`` env by env (through any ``VecEnvWrapper``): SB3's VecEnvs take per-env seeds in
+    their ``_seeds`` (what ``VecEnv.seed`` sets), :class:`~sb3_vbppe.envs.VecPendulum` by ``seed_each``.
+
+    :raises ValueError: for a VecEnv that takes neither
+    """
+    inner = env
+    while hasattr(inner, "venv"):
+        inner = inner.venv
+    if hasattr(inner, "seed_each"):
+        inner.seed_each(seeds)
+    elif isinstance(getattr(inner, "_seeds", None), list) and len(inner._seeds) == len(seeds):
+        inner._seeds = [int(seed) for seed in seeds]
+    else:
+        raise ValueError(f"common_random_numbers cannot seed the envs of {type(inner).__name__} one by one")
 
 
 def run_vec_env(
@@ -63,12 +87,14 @@ def run_vec_env(
     n_episodes: int,
     env_seed: int,
     sink: RolloutSink,
+    common_random_numbers: bool = False,
 ) -> PopulationResult | None:
     """
     Run ``K = n_episodes`` complete episodes, each from a reset, with each of the ``J`` candidates on ``env``.
 
     The VecEnv is seeded with ``env_seed`` and reset first, so the iteration is reproducible from the algorithm's own
-    generator.
+    generator. With ``common_random_numbers`` (which needs ``n_envs = J * K``: every episode starts at that reset) env
+    ``i`` runs job ``i`` from seed ``env_seed + i % K``, so all candidates meet the same ``K`` initial states.
 
     :param policy: the network
     :param env: the training VecEnv, ``1 <= n_envs <= J * K``
@@ -76,6 +102,7 @@ def run_vec_env(
     :param n_episodes: ``K``
     :param env_seed: seed for the VecEnv's next reset
     :param sink: fed at every VecEnv step
+    :param common_random_numbers: all candidates share the ``K`` initial-state seeds
     :return: the returns, lengths and observation moments, or ``None`` if the sink's callback stopped training
     """
     n_candidates = candidates.shape[0]
@@ -89,6 +116,13 @@ def run_vec_env(
     vec_normalize = unwrap_vec_normalize(env)
 
     env.seed(env_seed)
+    if common_random_numbers:
+        if n_envs != n_jobs:
+            raise ValueError(
+                f"common_random_numbers in process needs n_envs = J*K = {n_jobs} (every episode from the iteration's "
+                f"seeded reset), got n_envs={n_envs}; or use an evaluator that seeds each job (RayEvaluator)"
+            )
+        seed_each_env(env, job_seeds(env_seed, n_jobs, n_episodes))
     obs = env.reset()
     while not scheduler.finished:
         actions = policy.to_env_actions(layout.forward(inputs(obs, scheduler.slot_task)))  # type: ignore[arg-type]

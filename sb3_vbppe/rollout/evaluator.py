@@ -24,7 +24,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_vbppe.rollout.engine import PopulationResult, run_vec_env
+from sb3_vbppe.rollout.engine import PopulationResult, job_seeds, run_vec_env
 from sb3_vbppe.rollout.protocols import RolloutPolicy, RolloutSink
 
 
@@ -42,6 +42,12 @@ class PopulationRequest:
     env_seed: int
     #: the learner's VecEnv (``None`` when the model has none)
     env: VecEnv | None = None
+    #: all candidates share the same ``K`` initial-state seeds (:func:`~sb3_vbppe.rollout.engine.job_seeds`)
+    common_random_numbers: bool = False
+
+    def job_seeds(self) -> np.ndarray:
+        """The reset seed of every job, for evaluators that seed each job."""
+        return job_seeds(self.env_seed, self.n_jobs, self.n_episodes if self.common_random_numbers else None)
 
     @property
     def n_candidates(self) -> int:
@@ -89,4 +95,12 @@ class InProcessEvaluator(Evaluator):
     def evaluate(self, request: PopulationRequest, sink: RolloutSink) -> PopulationResult | None:
         if request.env is None:
             raise ValueError("the in-process evaluator runs the episodes on the model's env, and this model has none")
-        return run_vec_env(request.policy, request.env, request.candidates, request.n_episodes, request.env_seed, sink)
+        return run_vec_env(
+            request.policy,
+            request.env,
+            request.candidates,
+            request.n_episodes,
+            request.env_seed,
+            sink,
+            request.common_random_numbers,
+        )

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from torch import nn
 
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.common.distributions import DiagonalStudentT, SearchDistribution
@@ -21,6 +23,15 @@ from sb3_vbppe.common.normal_gamma import (
     mean_reward_posterior,
 )
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy
+from sb3_vbppe.common.reward_models import (
+    DEFAULT_REWARD_HISTORY,
+    KERNELS,
+    REWARD_MODELS,
+    RewardEstimate,
+    RewardHistory,
+    regression_estimate,
+)
+from sb3_vbppe.common.validation import check_int
 from sb3_vbppe.rollout.evaluator import Evaluator
 
 SelfVBPPE = TypeVar("SelfVBPPE", bound="VBPPE")
@@ -50,6 +61,13 @@ class VBPPE(ParameterExplorationAlgorithm):
         :class:`~sb3_vbppe.common.normal_gamma.NormalGammaPrior` or a dict of its fields (default: the paper's)
     :param eq6_scale: scale reading of eq. (6): ``"results"`` (default, ``beta_J / alpha_J``, reproduces the paper's
         results) or ``"printed"`` (``beta_J (kappa_J + 1) / (alpha_J kappa_J)`` as printed)
+    :param reward_model: how each candidate's mean fitness is estimated (Algorithm 1, line 8,
+        :mod:`sb3_vbppe.common.reward_models`): ``"replicates"`` (default, the paper's eqs. 7, 8 from its own ``K``
+        returns; ``K >= 4``) or ``"regression"`` (the paper's section V.A: a Bayesian regression of the fitness on the
+        parameters over this iteration and the last ``reward_history`` ones; works at ``K = 1``)
+    :param reward_history: ``N`` >= 0, the earlier iterations the regression also fits on (default
+        :data:`~sb3_vbppe.common.reward_models.DEFAULT_REWARD_HISTORY`); only with ``reward_model="regression"``
+    :param reward_model_kwargs: options of the regression: ``kernel`` (``"rbf"``, default, or ``"linear"``)
     :param init_std: standard deviation of the initial Gaussian (the paper: 1)
     :param ensemble_size: ``M``, parameter vectors averaged when acting (``u*``); 0: act with the mean parameters
     :param reuse_iterations: ``L``: also weight the last ``L`` iterations' samples by importance sampling (paper
@@ -59,6 +77,10 @@ class VBPPE(ParameterExplorationAlgorithm):
     :param alive_bonus_offset: added to each step's reward in the fitness (``return + offset * length``, as ARS's
         ``alive_bonus_offset``; ``-1`` cancels Hopper's and Walker2d's alive bonus); logged returns stay raw; 0
         (default): the paper's fitness
+    :param mirrored_sampling: antithetic pairs of candidates ``loc +- scale * t`` (even ``population_size``); off by
+        default
+    :param common_random_numbers: all candidates of an iteration share the ``K`` initial-state seeds (in process:
+        ``n_envs = J * K``); off by default
     :param policy_kwargs: ``net_arch`` (default ``[40, 40]``) and ``activation_fn`` (default ``th.nn.Tanh``)
     :param stats_window_size: window of the episode statistics in the logs
     :param tensorboard_log: TensorBoard log folder
@@ -84,11 +106,16 @@ class VBPPE(ParameterExplorationAlgorithm):
         alpha: float | None = None,
         prior: NormalGammaPrior | dict[str, float] | None = None,
         eq6_scale: Eq6Scale = "results",
+        reward_model: str = "replicates",
+        reward_history: int | None = None,
+        reward_model_kwargs: dict[str, Any] | None = None,
         init_std: float = 1.0,
         ensemble_size: int = DEFAULT_ENSEMBLE_SIZE,
         reuse_iterations: int = 0,
         normalize_observations: bool = False,
         alive_bonus_offset: float = 0.0,
+        mirrored_sampling: bool = False,
+        common_random_numbers: bool = False,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -100,6 +127,9 @@ class VBPPE(ParameterExplorationAlgorithm):
     ) -> None:
         self.prior = prior
         self.eq6_scale = eq6_scale
+        self.reward_model = reward_model
+        self.reward_history = reward_history
+        self.reward_model_kwargs = reward_model_kwargs
         super().__init__(
             policy,
             env,
@@ -113,6 +143,8 @@ class VBPPE(ParameterExplorationAlgorithm):
             reuse_iterations=reuse_iterations,
             normalize_observations=normalize_observations,
             alive_bonus_offset=alive_bonus_offset,
+            mirrored_sampling=mirrored_sampling,
+            common_random_numbers=common_random_numbers,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
@@ -137,9 +169,72 @@ class VBPPE(ParameterExplorationAlgorithm):
             raise TypeError(f"prior must be a NormalGammaPrior, a dict of its fields or None, got {type(self.prior).__name__}")
         if self.eq6_scale not in EQ6_SCALES:
             raise ValueError(f"eq6_scale must be one of {EQ6_SCALES}, got {self.eq6_scale!r}")
-        check_episodes_for_prior(self.prior, self.n_eval_episodes, name="n_eval_episodes")
+        self._validate_reward_model()
         if self.prior.alpha0 + 0.5 * self.population_size <= 0.0:
             raise ValueError(f"population_size={self.population_size} is too small for the prior: alpha0 + J/2 must be > 0")
+
+    def _validate_reward_model(self) -> None:
+        if self.reward_model not in REWARD_MODELS:
+            raise ValueError(f"reward_model must be one of {REWARD_MODELS}, got {self.reward_model!r}")
+        if self.reward_model == "replicates":
+            if self.reward_history is not None or self.reward_model_kwargs:
+                raise ValueError('reward_history and reward_model_kwargs apply to reward_model="regression" only')
+            try:
+                check_episodes_for_prior(self.prior, self.n_eval_episodes, name="n_eval_episodes")  # type: ignore[arg-type]
+            except ValueError as error:
+                raise ValueError(f'{error}; or reward_model="regression", which works with any K >= 1') from error
+            return
+        if self.reward_history is None:
+            self.reward_history = DEFAULT_REWARD_HISTORY
+        check_int("reward_history", self.reward_history, low=0)
+        kwargs = dict(self.reward_model_kwargs or {})
+        unknown = set(kwargs) - {"kernel"}
+        if unknown:
+            raise ValueError(f"reward_model_kwargs has unknown keys {sorted(unknown)}; allowed: ['kernel']")
+        if kwargs.get("kernel", "rbf") not in KERNELS:
+            raise ValueError(f"reward_model_kwargs['kernel'] must be one of {KERNELS}, got {kwargs['kernel']!r}")
+        self.reward_model_kwargs = kwargs
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        #: the regression's data: the last ``reward_history`` iterations' candidates and mean fitness
+        self.reward_buffer: RewardHistory | None = (
+            RewardHistory(int(self.reward_history), self.population_size, self.policy.n_params)
+            if self.reward_model == "regression" and self.reward_history
+            else None
+        )
+        if self.reward_buffer is not None and self.normalize_observations:
+            warnings.warn(
+                "reward_model='regression' with reward_history and normalize_observations: an earlier candidate's "
+                "fitness was measured under the observation statistics of its own iteration, so it is stale once they "
+                "move (as with reuse_iterations)",
+                stacklevel=2,
+            )
+
+    def _search_state_modules(self) -> dict[str, nn.Module]:
+        modules = super()._search_state_modules()
+        buffer = getattr(self, "reward_buffer", None)
+        if buffer is not None:
+            modules["reward_buffer"] = buffer
+        return modules
+
+    def _estimate_rewards(self, theta: np.ndarray, fitness: np.ndarray) -> RewardEstimate:
+        if self.reward_model == "replicates":
+            return super()._estimate_rewards(theta, fitness)
+        distribution = self.search_distribution
+        buffer = self.reward_buffer
+        kernel = (self.reward_model_kwargs or {}).get("kernel", "rbf")
+        estimate = regression_estimate(
+            theta,
+            fitness,
+            distribution.loc.numpy(),
+            distribution.scale.numpy(),
+            None if buffer is None else buffer.data(),
+            kernel,
+        )
+        if buffer is not None:
+            buffer.add(theta, np.asarray(fitness, dtype=np.float64).mean(axis=1))
+        return estimate
 
     def _make_search_distribution(self, n_params: int) -> SearchDistribution:
         assert isinstance(self.prior, NormalGammaPrior)
