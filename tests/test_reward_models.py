@@ -98,15 +98,36 @@ def test_shifted_or_scaled_fitness_gives_the_same_weights(shift, factor):
     np.testing.assert_allclose(weights[0], weights[1], atol=1e-8)
 
 
-def test_replicates_enter_as_their_mean():
-    """K returns of a candidate are one point at their mean (its noise variance sigma_n**2 / K, the same for all)."""
+def test_replicates_are_the_full_likelihood_of_every_return():
+    """
+    K returns per point: the fit's evidence is the likelihood of all n K returns (each point's K copies perfectly
+    correlated, independent noise on each return), up to the constant -n/2 log K, and the same hyperparameters win.
+    """
+    rng = np.random.default_rng(0)
+    n, k = 12, 3
+    z = rng.normal(size=(n, 5))
+    returns = np.sin(z[:, 0])[:, None] + 0.5 * rng.normal(size=(n, k))
+    returns = (returns - returns.mean()) / returns.std()
+    means = returns.mean(axis=1)
+    fit = gp_posterior(z, means, n, "rbf", k, (float(np.sum((returns - means[:, None]) ** 2)), n * (k - 1)))
+    best = -math.inf
+    for ell, corr in kernel_matrices(z, "rbf"):
+        for lam in NOISE_RATIOS:
+            cov = np.kron(corr, np.ones((k, k))) + lam * np.eye(n * k)
+            signal = returns.ravel() @ np.linalg.solve(cov, returns.ravel()) / (n * k)
+            value = stats.multivariate_normal(np.zeros(n * k), signal * cov).logpdf(returns.ravel())
+            if value > best:
+                best, chosen = value, (ell, lam, signal)
+    assert (fit.length_scale, fit.noise_ratio) == chosen[:2] and fit.signal_var == pytest.approx(chosen[2])
+    assert fit.log_evidence * n * k == pytest.approx(best + 0.5 * n * math.log(k), rel=1e-9)
+
+
+def test_the_replicates_spread_tells_noise_from_signal():
     theta, fitness, loc, scale, history = _estimate_case()
     noise = np.random.default_rng(4).normal(size=(8, 4))
-    four = regression_estimate(theta, fitness[:, :1] + noise, loc, scale, history)
-    mean = regression_estimate(theta, (fitness[:, :1] + noise).mean(axis=1, keepdims=True), loc, scale, history)
-    assert four.fallback is None and four.r_tilde.shape == four.v_tilde.shape == (8,)
-    np.testing.assert_array_equal(four.r_tilde, mean.r_tilde)
-    np.testing.assert_array_equal(four.v_tilde, mean.v_tilde)
+    quiet = regression_estimate(theta, fitness[:, :1] + 0.01 * noise, loc, scale, history)
+    loud = regression_estimate(theta, fitness[:, :1] + 10.0 * noise, loc, scale, history)
+    assert quiet.diagnostics["noise_ratio"] < loud.diagnostics["noise_ratio"]
 
 
 def test_named_fallbacks_never_nan(monkeypatch):

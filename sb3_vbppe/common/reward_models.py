@@ -89,50 +89,72 @@ def kernel_matrices(z: np.ndarray, kernel: Kernel) -> list[tuple[float, np.ndarr
     return [(ell, np.exp(-0.5 * sq_dist / (ell * ell))) for ell in LENGTH_SCALES]
 
 
-def gp_posterior(z: np.ndarray, y: np.ndarray, n_query: int, kernel: Kernel = "rbf") -> GPFit:
+def gp_posterior(
+    z: np.ndarray,
+    y: np.ndarray,
+    n_query: int,
+    kernel: Kernel = "rbf",
+    replicates: int = 1,
+    within: tuple[float, int] = (0.0, 0),
+) -> GPFit:
     """
     Gaussian-process regression of standardised targets ``y`` on points ``z``; the posterior of the latent function at
     the first ``n_query`` points.
 
-    The model is ``y_i = f(z_i) + e_i`` with ``f ~ GP(0, sigma_f**2 R)`` and ``e_i ~ N(0, sigma_n**2)``. For each
+    The model is ``y_i = f(z_i) + e_i`` with ``f ~ GP(0, sigma_f**2 R)``, where each ``y_i`` is the mean of
+    ``replicates = K`` returns with noise ``N(0, sigma_n**2)`` each, so ``e_i ~ N(0, sigma_n**2 / K)``. For each
     correlation matrix ``R`` of the kernel (one per length scale) one eigendecomposition ``R = U diag(e) U^T`` gives
     the log marginal likelihood for every noise ratio ``lam = sigma_n**2 / sigma_f**2`` at once, with ``sigma_f**2``
-    profiled out (``sigma_f**2 = y^T (R + lam I)^{-1} y / n``)::
+    profiled out. With replicates, the returns' spread about their own means (``within = (SS, dof)``, the sum of
+    squares and its degrees of freedom ``n (K - 1)``, standardised) is the rest of the likelihood, and it is what
+    tells noise from signal::
 
-        log p(y) = -n/2 log(sigma_f**2) - 1/2 sum log(e_i + lam) - n/2 (1 + log 2 pi)
+        log p = -1/2 [n log(sigma_f**2) + sum log(e_i + lam / K) + q / sigma_f**2]
+                - 1/2 [dof log(lam sigma_f**2) + SS / (lam sigma_f**2)] - (n + dof)/2 log(2 pi)
+        q = y^T (R + lam / K I)^{-1} y,   sigma_f**2 = (q + SS / lam) / (n + dof)
 
-    and the best ``(R, lam)`` gives the posterior mean ``R_q (R + lam I)^{-1} y`` and variance
-    ``sigma_f**2 (diag R_qq - diag R_q (R + lam I)^{-1} R_q^T)`` at the query rows ``q``.
+    (constants that depend on neither hyperparameter dropped). The best ``(R, lam)`` gives the posterior mean
+    ``R_q (R + lam / K I)^{-1} y`` and variance ``sigma_f**2 (diag R_qq - diag R_q (R + lam / K I)^{-1} R_q^T)`` at
+    the query rows ``q``. At ``K = 1`` there is no ``within`` term and, where all points are about equally far apart
+    (few points in many dimensions), signal and noise cannot be told apart.
 
     :param z: whitened points ``(n, D)``
-    :param y: standardised targets ``(n,)``
+    :param y: standardised targets ``(n,)`` (means of ``replicates`` returns each)
     :param n_query: the first ``n_query`` points are the query points
     :param kernel: ``"rbf"`` or ``"linear"``
+    :param replicates: ``K``, returns per point
+    :param within: ``(SS, dof)`` of the returns about their points' means, standardised
     :raises numpy.linalg.LinAlgError: if a decomposition fails
     """
     n = y.shape[0]
+    ss_within, dof = float(within[0]), int(within[1])
     lam = np.asarray(NOISE_RATIOS)
+    noise = lam / float(replicates)
     best: tuple[float, float, float, float, np.ndarray, np.ndarray, np.ndarray] | None = None
     for ell, corr in kernel_matrices(z, kernel):
         eigvals, eigvecs = np.linalg.eigh(corr)
         eigvals = np.maximum(eigvals, 0.0)
         proj = eigvecs.T @ y
-        denom = eigvals[None, :] + lam[:, None]  # (n_lam, n)
+        denom = eigvals[None, :] + noise[:, None]  # (n_lam, n)
         quad = np.sum(proj[None, :] ** 2 / denom, axis=1)
-        signal = np.maximum(quad / n, np.finfo(float).tiny)
-        evidence = -0.5 * n * np.log(signal) - 0.5 * np.sum(np.log(denom), axis=1) - 0.5 * n * (1.0 + math.log(2 * math.pi))
+        signal = np.maximum((quad + ss_within / lam) / (n + dof), np.finfo(float).tiny)
+        evidence = (
+            -0.5 * (n + dof) * (np.log(signal) + 1.0 + math.log(2 * math.pi))
+            - 0.5 * np.sum(np.log(denom), axis=1)
+            - 0.5 * dof * np.log(lam)
+        )
         i = int(np.argmax(evidence))
         if best is None or evidence[i] > best[0]:
             best = (float(evidence[i]), ell, float(lam[i]), float(signal[i]), corr, eigvals, eigvecs)
     assert best is not None
     evidence_best, ell, ratio, signal_var, corr, eigvals, eigvecs = best
-    inverse_diag = 1.0 / (eigvals + ratio)
+    inverse_diag = 1.0 / (eigvals + ratio / float(replicates))
     weights = eigvecs @ (inverse_diag * (eigvecs.T @ y))  # (R + lam I)^{-1} y
     cross = corr[:n_query]  # R_q, (n_query, n)
     mean = cross @ weights
     projected = cross @ eigvecs  # R_q U
     var = signal_var * (np.diag(corr)[:n_query] - np.sum(projected * projected * inverse_diag, axis=1))
-    return GPFit(mean, np.maximum(var, 0.0), ell, ratio, signal_var, evidence_best / n)
+    return GPFit(mean, np.maximum(var, 0.0), ell, ratio, signal_var, evidence_best / (n + dof))
 
 
 def average_ranks(x: np.ndarray) -> np.ndarray:
@@ -228,8 +250,9 @@ def regression_estimate(
     :param history: earlier iterations' candidates ``(n, D)`` and mean fitness ``(n,)`` (``None``: none)
     :param kernel: ``"rbf"`` or ``"linear"``
     """
-    mean_fitness = np.asarray(fitness, dtype=np.float64).mean(axis=1)
-    n_current = mean_fitness.shape[0]
+    fitness = np.asarray(fitness, dtype=np.float64)
+    mean_fitness = fitness.mean(axis=1)
+    n_current, replicates = fitness.shape
     old_theta, old_fitness = history if history is not None else (np.zeros((0, theta.shape[1])), np.zeros(0))
     y = np.concatenate([mean_fitness, old_fitness])
     n_points = y.shape[0]
@@ -240,8 +263,9 @@ def regression_estimate(
         return _fallback("constant_fitness", mean_fitness, n_points)
     z = whiten(np.concatenate([theta, old_theta]), loc, scale)
     standardised = (y - shift) / spread
+    ss_within = float(np.sum((fitness - mean_fitness[:, None]) ** 2)) / (spread * spread)
     try:
-        fit = gp_posterior(z, standardised, n_current, kernel)
+        fit = gp_posterior(z, standardised, n_current, kernel, replicates, (ss_within, n_current * (replicates - 1)))
     except np.linalg.LinAlgError:
         return _fallback("linalg_error", mean_fitness, n_points)
     r_tilde = shift + spread * fit.mean
@@ -257,11 +281,11 @@ def regression_estimate(
     if kernel == "rbf":
         diagnostics["length_scale"] = fit.length_scale
     if old_fitness.size >= MIN_POINTS:
-        diagnostics["rank_corr_unseen"] = _prediction_before_seen(z, standardised, n_current, fit)
+        diagnostics["rank_corr_unseen"] = _prediction_before_seen(z, standardised, n_current, fit, replicates)
     return RewardEstimate(r_tilde, v_tilde, None, {k: v for k, v in diagnostics.items() if math.isfinite(v)})
 
 
-def _prediction_before_seen(z: np.ndarray, y: np.ndarray, n_current: int, fit: GPFit) -> float:
+def _prediction_before_seen(z: np.ndarray, y: np.ndarray, n_current: int, fit: GPFit, replicates: int) -> float:
     """
     The fit quality: the rank correlation between this iteration's fitness and what the earlier iterations' data alone
     predicted for these candidates (with this fit's hyperparameters), i.e. a prediction made before the fitness was
@@ -276,7 +300,7 @@ def _prediction_before_seen(z: np.ndarray, y: np.ndarray, n_current: int, fit: G
         corr = np.exp(-0.5 * sq[:, n_current:] / fit.length_scale**2)
         old_corr = corr[n_current:]
     try:
-        weights = np.linalg.solve(old_corr + fit.noise_ratio * np.eye(old.shape[0]), y[n_current:])
+        weights = np.linalg.solve(old_corr + fit.noise_ratio / replicates * np.eye(old.shape[0]), y[n_current:])
     except np.linalg.LinAlgError:
         return math.nan
     return rank_correlation(corr[:n_current] @ weights, y[:n_current])
