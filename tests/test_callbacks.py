@@ -1,16 +1,89 @@
-"""The public iteration record (``n_iterations``, ``last_iteration``) and the ``on_iteration_end`` callback hook."""
+"""
+Callbacks: SB3's function and class callbacks (their locals, stopping, evaluation, checkpoints) and this package's
+public iteration record (``n_iterations``, ``last_iteration``) with the ``on_iteration_end`` hook.
+"""
 
 import dataclasses
 
 import numpy as np
 import pytest
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, StopTrainingOnMaxEpisodes
+from stable_baselines3.common.callbacks import (
+    BaseCallback,
+    CallbackList,
+    CheckpointCallback,
+    ConvertCallback,
+    EvalCallback,
+    EveryNTimesteps,
+    StopTrainingOnMaxEpisodes,
+    StopTrainingOnRewardThreshold,
+)
 
 from sb3_vbppe import EPHERW, VBPPE, IterationCallback, IterationRecord
 from sb3_vbppe.envs import make_vec_pendulum
+from tests._helpers import ALGOS, ITER, SMALL, make, monitor_steps, pendulums
 
-SMALL = dict(population_size=4, n_eval_episodes=4, ensemble_size=3, policy_kwargs=dict(net_arch=[8]), seed=0)
-ITER = 4 * 4 * 200  # Pendulum steps of one iteration of SMALL
+# --- SB3's callbacks ------------------------------------------------------------------------------------------------
+
+
+def test_callback_locals_and_class_callbacks(tmp_path):
+    model = make(VBPPE, pendulums(2))
+    seen = {}
+
+    def spy(_locals, _globals):
+        for key in ("new_obs", "rewards", "dones", "infos"):
+            seen[key] = key in _locals
+        return True
+
+    stop = StopTrainingOnMaxEpisodes(max_episodes=3)
+    every = EveryNTimesteps(n_steps=500, callback=CheckpointCallback(save_freq=1, save_path=str(tmp_path)))
+    model.learn(10 * ITER, callback=CallbackList([ConvertCallback(spy), stop, every]), log_interval=None)
+    assert all(seen.values()) and len(seen) == 4
+    assert stop.n_episodes == 3 * 2
+    assert model.n_iterations == 0  # stopped during the first iteration: the model is left as it was
+    assert len(list(tmp_path.glob("*.zip"))) >= 1
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("n_envs", [1, 3, 8])
+def test_stop_on_max_episodes_agrees_with_monitor(algo, n_envs):
+    # CartPole: episodes of different lengths, so the stop falls at an arbitrary step of an iteration.
+    env = pendulums(n_envs, seed=3, env_id="CartPole-v1")
+    model = make(algo, env)
+    # SB3 counts max_episodes per env: 5 * n_envs episodes in all, 16 per iteration (idle slots may finish more)
+    model.learn(10**6, callback=StopTrainingOnMaxEpisodes(max_episodes=5), log_interval=None)
+    assert model.num_timesteps == monitor_steps(env)
+    episodes = sum(len(lengths) for lengths in env.env_method("get_episode_lengths"))
+    assert 5 * n_envs <= episodes < 6 * n_envs  # several envs can finish at the step that stops training
+    # The finished episodes' steps plus the unfinished ones' add up to the counter.
+    finished = sum(sum(lengths) for lengths in env.env_method("get_episode_lengths"))
+    assert finished <= model.num_timesteps < finished + n_envs * 500
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_eval_callback_timesteps_and_reward_threshold(algo, tmp_path):
+    eval_env = pendulums(1, seed=5)
+    env = pendulums(4)
+    never = StopTrainingOnRewardThreshold(reward_threshold=1e9)
+    evaluation = EvalCallback(eval_env, n_eval_episodes=1, eval_freq=400, callback_on_new_best=never, log_path=str(tmp_path))
+    model = make(algo, env)
+    model.learn(ITER, callback=evaluation, log_interval=None)
+    # eval_freq counts VecEnv steps: 800 steps / 400 = 2 evaluations at 1600 and 3200 transitions
+    assert list(evaluation.evaluations_timesteps) == [1600, 3200]
+    assert evaluation.best_mean_reward < 0
+    assert list(np.load(tmp_path / "evaluations.npz")["timesteps"]) == [1600, 3200]
+
+    # A reachable threshold stops training at the first evaluation, inside the first iteration of this learn call.
+    met = StopTrainingOnRewardThreshold(reward_threshold=-1e9, verbose=0)
+    stop_now = EvalCallback(
+        eval_env, n_eval_episodes=1, eval_freq=400, callback_on_new_best=met, log_path=str(tmp_path / "stopped")
+    )
+    model.learn(10 * ITER, callback=stop_now, log_interval=None)
+    assert stop_now.n_calls == 400 and model.n_iterations == 1
+    assert model.num_timesteps == 4 * 400 and monitor_steps(env) == ITER + 4 * 400
+    assert list(np.load(tmp_path / "stopped" / "evaluations.npz")["timesteps"]) == [1600]
+
+
+# --- the iteration record and on_iteration_end ----------------------------------------------------------------------
 
 
 class Records(IterationCallback):

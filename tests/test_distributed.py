@@ -1,6 +1,7 @@
 """
-The evaluator seam and the Ray evaluator: the same run for any layout of workers, faults that lose nothing, and the
-SB3 contract fed per worker batch. One Ray instance serves the whole module.
+The Ray evaluator: the same run for any layout of workers, faults that lose nothing, and the SB3 contract (callbacks,
+evaluation, TensorBoard, checkpoints, exact resumption) fed per worker batch. One Ray instance serves the whole module
+(a module that starts Ray costs seconds: keep Ray tests here, the two-node cluster in tests/test_ray_cluster.py).
 """
 
 import os
@@ -17,19 +18,17 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_vbppe import EPHERW, VBPPE
 from sb3_vbppe.common.policies import ParameterPolicy
-from sb3_vbppe.rollout import Evaluator, job_seeds, make_slots, run_jobs
+from sb3_vbppe.rollout import job_seeds
 
 ray = pytest.importorskip("ray")  # the `ray` extra; CI installs it
 
 from sb3_vbppe.distributed import RayEvaluator, WorkerError  # noqa: E402
+from tests._helpers import ITER, SMALL, assert_same_state, assert_unchanged, search_state  # noqa: E402
 from tests.recorded_runs import RAY_CASES, run_ray_case  # noqa: E402
 from tests.test_recorded_runs import assert_matches_recording, skip_unless_recording_machine  # noqa: E402
 
 # The envs defined here travel to the workers by value (the workers cannot import this test module).
 ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-
-SMALL = dict(population_size=4, n_eval_episodes=4, ensemble_size=3, policy_kwargs=dict(net_arch=[8]), seed=0)
-ITER = 4 * 4 * 200
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -47,42 +46,7 @@ def two_workers():
     evaluator.close()
 
 
-def search_state(model):
-    return {k: v.clone() for k, v in model.search_distribution.state_dict().items()} | {
-        "rng": model.rng.state.clone(),
-        "ensemble": model.policy.ensemble.clone(),
-    }
-
-
-def assert_same(a, b):
-    sa, sb = search_state(a), search_state(b)
-    for key in sa:
-        assert th.equal(sa[key], sb[key]), key
-
-
-# --- the worker side, without Ray -----------------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize(("env_id", "vectorized"), [("Pendulum-v1", False), ("Pendulum-v1", True), ("CartPole-v1", False)])
-def test_job_returns_do_not_depend_on_slots_or_chunks(env_id, vectorized):
-    env = gym.make(env_id)
-    policy = ParameterPolicy(env.observation_space, env.action_space, net_arch=[16], ensemble_size=0)
-    n_candidates, n_episodes = 5, 4
-    candidates = 0.5 * th.randn(n_candidates, policy.n_params, generator=th.Generator().manual_seed(0)).numpy()
-    seeds = job_seeds(123, n_candidates * n_episodes)
-    outcomes = []
-    for n_slots, n_chunks in [(1, 1), (3, 1), (20, 1), (2, 3), (7, 4)]:
-        returns, lengths = np.zeros(20), np.zeros(20, dtype=np.int64)
-        for chunk in np.array_split(np.arange(20), n_chunks):
-            result = run_jobs(policy, make_slots(env_id, n_slots, vectorized), candidates, chunk, n_episodes, seeds[chunk])
-            returns[result.jobs], lengths[result.jobs] = result.returns, result.lengths
-            assert [info["episode"]["l"] for info in result.infos] == list(result.lengths)
-        outcomes.append((returns, lengths))
-    for returns, lengths in outcomes[1:]:
-        np.testing.assert_array_equal(returns, outcomes[0][0])
-        np.testing.assert_array_equal(lengths, outcomes[0][1])
-    if env_id == "CartPole-v1":
-        assert len(set(outcomes[0][1])) > 1  # unequal episode lengths were scheduled
+# --- the worker side (what needs no Ray is in tests/test_engine.py) ----------------------------------------------
 
 
 def test_a_chunk_needs_only_its_own_candidates_rows():
@@ -104,38 +68,7 @@ def test_a_chunk_needs_only_its_own_candidates_rows():
     np.testing.assert_array_equal(rows.lengths, full.lengths)
 
 
-def test_job_matches_a_plain_gymnasium_episode():
-    """A job is exactly one episode from reset(seed) with the candidate's network (the reference: make_network)."""
-    env = gym.make("Pendulum-v1")
-    policy = ParameterPolicy(env.observation_space, env.action_space, net_arch=[16], ensemble_size=0)
-    theta = 0.5 * th.randn(1, policy.n_params, generator=th.Generator().manual_seed(1))
-    result = run_jobs(policy, make_slots("Pendulum-v1", 1), theta.numpy(), np.array([0]), 1, np.array([77]))
-    network = policy.make_network(theta[0])
-    obs, _ = env.reset(seed=77)
-    total, done = 0.0, False
-    while not done:
-        with th.no_grad():
-            action = network(th.as_tensor(obs[None])).numpy()[0] * 2.0  # squashed to [-1, 1], unscaled to [-2, 2]
-        obs, reward, terminated, truncated, _ = env.step(action)
-        total += float(reward)
-        done = terminated or truncated
-    assert result.returns[0] == pytest.approx(total, rel=1e-5)
-    assert result.lengths[0] == 200
-
-
-def test_vectorized_pendulum_slots_match_gymnasium_resets():
-    slots = make_slots("Pendulum-v1", 3, vectorized=True)
-    obs = slots.reset_slots(np.array([0, 2]), np.array([5, 9]))
-    for row, seed in enumerate([5, 9]):
-        np.testing.assert_array_equal(obs[row], gym.make("Pendulum-v1").reset(seed=seed)[0])
-
-
 # --- the seam -------------------------------------------------------------------------------------------------------
-
-
-def test_evaluator_argument_is_checked():
-    with pytest.raises(TypeError, match="evaluator must be"):
-        VBPPE("MlpPolicy", "Pendulum-v1", evaluator=object(), **SMALL)
 
 
 @pytest.mark.parametrize(
@@ -176,7 +109,7 @@ def test_same_run_for_any_layout(algo, two_workers):
     for layout in [dict(num_workers=1), dict(num_workers=3, envs_per_worker=1, chunks_per_worker=2)]:
         with RayEvaluator("Pendulum-v1", **layout) as evaluator:
             model = algo("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL).learn(2 * ITER, log_interval=None)
-        assert_same(reference, model)
+        assert_same_state(reference, model)
     # The numpy batch of pendulums on the workers runs the same episodes, up to the last bit of the rewards.
     with RayEvaluator("Pendulum-v1", num_workers=1, envs_per_worker=16, vectorized=True) as evaluator:
         model = algo("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL).learn(2 * ITER, log_interval=None)
@@ -191,7 +124,7 @@ def test_observation_normalisation_same_for_any_layout():
             model = VBPPE("MlpPolicy", "CartPole-v1", evaluator=evaluator, normalize_observations=True, **SMALL)
             model.learn(1000, log_interval=None)
         models.append(model)
-    assert_same(*models)
+    assert_same_state(*models)
     a, b = models[0].policy.obs_normalizer, models[1].policy.obs_normalizer
     assert float(a.count) == models[0].num_timesteps  # every observation the network saw, once
     for key, value in a.state_dict().items():
@@ -207,7 +140,7 @@ def test_variable_length_episodes_any_layout():
             model.learn(3000, log_interval=None)
         assert model.num_timesteps == sum(ep["l"] for ep in model.ep_info_buffer)
         models.append(model)
-    assert_same(*models)
+    assert_same_state(*models)
     np.testing.assert_array_equal(models[0].last_iteration.returns, models[1].last_iteration.returns)
 
 
@@ -244,7 +177,7 @@ def test_worker_death_mid_iteration_is_survived(tmp_path, two_workers):
     with RayEvaluator(_MakeDieOnce(marker), num_workers=2, envs_per_worker=1) as evaluator:
         model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL).learn(2 * ITER, log_interval=None)
     assert os.path.exists(marker)  # a worker did die
-    assert_same(undisturbed, model)
+    assert_same_state(undisturbed, model)
     np.testing.assert_array_equal(undisturbed.last_iteration.returns, model.last_iteration.returns)
 
 
@@ -256,8 +189,8 @@ def test_no_worker_left_raises_and_keeps_the_model(tmp_path):
         ray.kill(worker, no_restart=True)
     with pytest.raises(WorkerError, match="workers are gone"):
         model.learn(ITER, reset_num_timesteps=False, log_interval=None)
-    after = search_state(model)
-    assert all(th.equal(before[k], after[k]) for k in before) and model.n_iterations == 1
+    assert_unchanged(before, model)
+    assert model.n_iterations == 1
     model.save(tmp_path / "kept.zip")  # nothing lost
     evaluator.close()
 
@@ -332,16 +265,7 @@ def test_save_load_with_evaluator_and_exact_resume(tmp_path, two_workers):
 
     resumed = VBPPE.load(path, evaluator=two_workers)  # no env: the evaluator runs the episodes
     resumed.learn(2 * ITER, reset_num_timesteps=False, log_interval=None)
-    assert_same(straight, resumed)
-    assert resumed.num_timesteps == straight.num_timesteps + 1600
-
-
-def test_in_process_default_is_an_evaluator_too():
-    from sb3_vbppe.common.base import _IN_PROCESS
-
-    assert isinstance(_IN_PROCESS, Evaluator) and _IN_PROCESS.needs_learner_env
-    model = VBPPE("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=4, seed=0), **SMALL)
-    assert model.evaluator is None
+    assert_same_state(straight, resumed, repeated_steps=1600)
 
 
 # --- runs recorded before the engine was merged (tests/recorded_runs.py) --------------------------------------------

@@ -143,3 +143,25 @@ def test_sample_count_validation():
     with pytest.raises(ValueError, match="n must be"):
         DiagonalGaussian(np.zeros(2), np.ones(2)).sample(-1)
     assert DiagonalStudentT(2.0, np.zeros(2), np.ones(2)).sample(0).shape == (0, 2)
+
+
+# --- degenerate populations ----------------------------------------------------------------------------------------
+
+
+def test_collapsed_gaussian_stays_finite():
+    """min_std=0 and a population that has collapsed onto one point: the update stays proper."""
+    dist = DiagonalGaussian(np.zeros(3), np.ones(3), min_std=0.0)
+    dist.update(np.ones((4, 3)), np.ones(4))
+    assert th.all(dist.std > 0)
+    theta = dist.sample(4, th.Generator().manual_seed(0))
+    assert th.all(th.isfinite(dist.log_prob(theta))) and math.isfinite(dist.entropy_per_param())
+
+
+def test_student_t_scale_floor_from_prior():
+    """A collapsed population still leaves scale**2 >= beta0 / alpha_J (the prior's floor)."""
+    prior = NormalGammaPrior()
+    dist = DiagonalStudentT(math.inf, np.zeros(3), np.ones(3), prior=prior)
+    dist.update(np.full((26, 3), 0.3), np.ones(26))
+    floor = math.sqrt(prior.beta0 / (prior.alpha0 + 13))
+    assert th.all(dist.scale >= floor * (1 - 1e-9))
+    assert math.isfinite(dist.entropy_per_param())

@@ -16,8 +16,8 @@ ray = pytest.importorskip("ray")
 cluster_utils = pytest.importorskip("ray.cluster_utils")
 
 from sb3_vbppe.distributed import RayEvaluator  # noqa: E402
+from tests._helpers import SMALL  # noqa: E402
 
-SMALL = dict(population_size=4, n_eval_episodes=4, ensemble_size=3, policy_kwargs=dict(net_arch=[8]), seed=0)
 ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
 
 

@@ -1,4 +1,8 @@
-"""Importance-sampled reuse of past samples (paper section V.A, docs/algorithm.md section 10)."""
+"""
+Importance-sampled reuse of past samples (paper section V.A, docs/algorithm.md section 10): the pooled log-ratios,
+weights, KL and temperature against independent computations, the guards, and reuse in a run (when it engages, when
+it drops out, a stopped iteration). Saved and resumed: tests/test_save_load.py; refused arguments: tests/test_run.py.
+"""
 
 import math
 
@@ -178,24 +182,6 @@ def test_first_iteration_is_the_papers_then_reuse_starts(algo):
     assert not th.equal(plain.search_distribution.loc, reusing.search_distribution.loc)
 
 
-def test_save_load_resume_is_exact(tmp_path):
-    straight = make()
-    straight.learn(5 * ITERATION, log_interval=None)
-    first = make()
-    first.learn(3 * ITERATION, log_interval=None)
-    first.save(tmp_path / "model")
-    loaded = VBPPE.load(tmp_path / "model", env=make_vec_pendulum(64, seed=0))
-    assert loaded.reuse_iterations == 2 and loaded.reuse_buffer is not None
-    for key, value in first.reuse_buffer.state_dict().items():
-        assert th.equal(value, loaded.reuse_buffer.state_dict()[key])
-    loaded.learn(2 * ITERATION, log_interval=None, reset_num_timesteps=False)
-    for module in ("search_distribution", "reuse_buffer"):
-        for key, value in getattr(straight, module).state_dict().items():
-            assert th.equal(value, getattr(loaded, module).state_dict()[key]), (module, key)
-    with pytest.raises(ValueError, match="reuse_iterations cannot change"):
-        VBPPE.load(tmp_path / "model", reuse_iterations=1)
-
-
 def test_interrupted_iteration_rolls_the_buffer_back():
     model = make()
     model.learn(2 * ITERATION, log_interval=None)
@@ -208,22 +194,3 @@ def test_interrupted_iteration_rolls_the_buffer_back():
     model.learn(ITERATION, callback=StopMidway(), log_interval=None, reset_num_timesteps=False)
     for key, value in model.reuse_buffer.state_dict().items():
         assert th.equal(value, before[key])
-
-
-def test_validation():
-    with pytest.raises(ValueError, match="reuse_iterations"):
-        make(reuse=-1)
-    with pytest.raises(TypeError, match="reuse_iterations"):
-        make(reuse=1.5)
-
-
-def test_reuse_with_observation_normalisation_warns():
-    with pytest.warns(UserWarning, match="stale"):
-        VBPPE(
-            "MlpPolicy",
-            make_vec_pendulum(16, seed=0),
-            population_size=4,
-            n_eval_episodes=4,
-            reuse_iterations=1,
-            normalize_observations=True,
-        )

@@ -4,11 +4,12 @@ import math
 
 import numpy as np
 import pytest
+import torch as th
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import optimize, special
 
-from sb3_vbppe.common import BETA_RANGE, mean_reward_posterior, solve_temperature
+from sb3_vbppe.common import BETA_RANGE, DiagonalGaussian, DiagonalStudentT, mean_reward_posterior, solve_temperature
 from sb3_vbppe.common.temperature import MIN_REWARD_SCALE
 
 
@@ -281,3 +282,33 @@ def test_c1_line_search_stops_at_the_first_ess_violation():
     assert sol.ess >= ess_bound and sol.ess == pytest.approx(ess_bound, rel=1e-6)
     assert beta_zero <= sol.beta <= first_crossing
     assert sol.beta == pytest.approx(first_crossing, rel=5e-3)
+
+
+# --- the whole update ---------------------------------------------------------------------------------------------
+
+finite_returns = st.floats(min_value=-1e9, max_value=1e9, allow_nan=False)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    st.integers(min_value=2, max_value=12),
+    st.integers(min_value=4, max_value=8),
+    st.sampled_from([1e-9, 1.0, 1e3, 1e9]),
+    st.data(),
+)
+def test_property_whole_update(n_candidates, n_episodes, scale, data):
+    """Random returns (of any scale, ties included) through posterior, solve and both updates: all finite and valid."""
+    raw = data.draw(st.lists(finite_returns, min_size=n_candidates * n_episodes, max_size=n_candidates * n_episodes))
+    returns = np.array(raw).reshape(n_candidates, n_episodes) * scale / 1e9
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    theta = rng.normal(size=(n_candidates, 5))
+    for dist, (r, v) in (
+        (DiagonalStudentT(math.inf, np.zeros(5), np.ones(5)), mean_reward_posterior(returns)),
+        (DiagonalGaussian(np.zeros(5), np.ones(5), min_std=1e-3), (returns.mean(axis=1), np.zeros(n_candidates))),
+    ):
+        log_prob = dist.log_prob(th.as_tensor(theta)).numpy()
+        sol = solve_temperature(r, v, log_prob, alpha=1 - 1 / 5, kl_bound=0.5, ess_bound=0.5 * n_candidates)
+        assert np.all(np.isfinite(sol.weights)) and sol.weights.sum() == pytest.approx(1.0)
+        assert 1.0 - 1e-9 <= sol.ess <= n_candidates + 1e-9 and 0.0 <= sol.kl <= math.log(n_candidates) + 1e-12
+        dist.update(theta, n_candidates * sol.weights)
+        assert th.all(th.isfinite(dist.mean)) and th.all(dist.log_scale().exp() > 0)
