@@ -18,14 +18,26 @@ def run(*args: str) -> str:
 
 
 def test_smoke_math():
+    """Both algorithms' updates on the noisy quadratic bring the search distribution's location towards the target."""
     out = run("benchmarks.smoke_math", "--iterations", "20", "--dim", "5")
-    assert "vbppe" in out and "ephe_rw" in out
+    progress = {}
+    for line in out.splitlines():
+        algo, _, iteration, _, loc_return, _, entropy, *_ = line.split()
+        progress.setdefault(algo, []).append((int(iteration), float(loc_return), float(entropy)))
+    assert sorted(progress) == ["ephe_rw", "vbppe"]
+    for rows in progress.values():
+        assert [it for it, _, _ in rows] == [1, *range(2, 21, 2)]
+        assert all(np.isfinite(value) for _, loc_return, entropy in rows for value in (loc_return, entropy))
+        assert rows[-1][1] > rows[0][1]  # return(loc) = -||loc - target||^2 rose
 
 
 def test_train_main_job(tmp_path):
     out = run("benchmarks.train", "--iterations", "2", "--print-every", "1", "--output", str(tmp_path))
     assert "ensemble policy u*" in out and "mean-parameter policy" in out
-    assert (tmp_path / "vbppe_pendulum_seed0.zip").exists()
+    from sb3_vbppe import VBPPE
+
+    saved = VBPPE.load(tmp_path / "vbppe_pendulum_seed0.zip")
+    assert saved.n_iterations == 2 and saved.num_timesteps == 2 * 26 * 26 * 200
 
 
 def test_paper_experiment_smoke(tmp_path):

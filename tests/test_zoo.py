@@ -12,6 +12,7 @@ import importlib
 import importlib.resources
 import importlib.util
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -113,7 +114,11 @@ def test_zoo_enjoy(algo, trained):
     out = zoo(
         "enjoy", "--algo", algo, "--env", "Pendulum-v1", "-f", str(trained / "logs"), "--no-render", "-n", "400", cwd=trained
     )
-    assert "Mean reward" in out
+    # 400 steps of the trained model: two whole Pendulum episodes, with (negative) Pendulum returns
+    episodes = [float(value) for value in re.findall(r"^Episode Reward: (-?[\d.]+)$", out, flags=re.MULTILINE)]
+    mean = re.search(r"^Mean reward: (-?[\d.]+) \+/- ", out, flags=re.MULTILINE)
+    assert len(episodes) == 2 and mean is not None and "Mean episode length: 200.00 +/- 0.00" in out
+    assert all(value < 0 for value in episodes) and float(mean.group(1)) == pytest.approx(np.mean(episodes), abs=0.01)
 
 
 def test_zoo_plots(trained):
