@@ -23,10 +23,14 @@ parallel processes (one torch thread each).
 from __future__ import annotations
 
 import argparse
+import os
 import time
 import warnings
 from pathlib import Path
 from typing import Any
+
+# One BLAS thread per run (the reward regression's decompositions), as one torch thread: runs go two at a time.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 
@@ -62,7 +66,8 @@ def variant_kwargs(name: str) -> dict[str, Any]:
     """
     The constructor settings a variant name gives beyond the paper's: ``J<n>`` population, ``K<n>`` episodes per
     candidate, ``L<n>`` reused iterations, ``A<h>x<h>...`` hidden layers (``A0``: linear), ``S<x>`` init_std,
-    ``D<x>`` KL bound; e.g. ``vbppe_J16_K4_L2_A16_S0.5_D1``.
+    ``D<x>`` KL bound, ``R<n>`` the reward regression with ``reward_history=n``, ``Glinear`` its linear kernel,
+    ``M`` mirrored sampling, ``C`` common random numbers; e.g. ``vbppe_J16_K4_L2_A16_S0.5_D1``, ``vbppe_J26_K1_R4_M_C``.
     """
     algo, population, episodes, reuse = parse_variant(name)
     tokens = {token[0]: token[1:] for token in name[len(algo) + 1 :].split("_")}
@@ -75,6 +80,15 @@ def variant_kwargs(name: str) -> dict[str, Any]:
         kwargs["init_std"] = float(tokens["S"])
     if "D" in tokens:
         kwargs["kl_bound"] = float(tokens["D"])
+    if "R" in tokens:
+        kwargs["reward_model"] = "regression"
+        kwargs["reward_history"] = int(tokens["R"])
+    if "G" in tokens:
+        kwargs["reward_model_kwargs"] = dict(kernel=tokens["G"])
+    if "M" in tokens:
+        kwargs["mirrored_sampling"] = True
+    if "C" in tokens:
+        kwargs["common_random_numbers"] = True
     return kwargs
 
 
@@ -141,6 +155,21 @@ def steps_to(d: dict[str, np.ndarray], threshold: float) -> float:
     return float(steps[hit[0]]) if hit.size else np.inf
 
 
+def steps_to_stay(d: dict[str, np.ndarray], threshold: float, budget: float = np.inf) -> float:
+    """
+    The steps of the first evaluation from which ``u*`` stays at or above ``threshold`` at every later evaluation up to
+    ``budget`` steps (``inf``: the last one within the budget is below it). Unlike the first crossing, one lucky
+    evaluation cannot flatter it.
+    """
+    steps, values = evaluations(d)
+    within = steps <= budget
+    steps, values = steps[within], values[within]
+    below = np.flatnonzero(values < threshold)
+    if values.size == 0 or (below.size and below[-1] == values.size - 1):
+        return np.inf
+    return float(steps[below[-1] + 1]) if below.size else float(steps[0])
+
+
 def value_at(d: dict[str, np.ndarray], budget: int) -> float:
     """u* at the first evaluation at or after ``budget`` steps (NaN if the run is shorter)."""
     steps, values = evaluations(d)
@@ -166,8 +195,8 @@ def report(out: Path) -> str:
     lines = [
         "| variant | seeds | steps to u* >= -200 (1e6) | reached | steps to u* >= -170 (1e6) | reached | "
         + " | ".join(f"u* at {b / 1e6:g}e6" for b in BUDGETS)
-        + " | final u* < -400 |",
-        "|---|---:|---:|---:|---:|---:|" + "---:|" * len(BUDGETS) + "---:|",
+        + " | final u* < -400 | stays >= -200 from (1e6) | stays | stays >= -170 from (1e6) | stays | final u* per seed |",
+        "|---|---:|---:|---:|---:|---:|" + "---:|" * len(BUDGETS) + "---:|---:|---:|---:|---:|---|",
     ]
     for variant in sorted(curves, key=lambda v: (parse_variant(v)[0], parse_variant(v)[1:])):
         runs = curves[variant]
@@ -179,6 +208,10 @@ def report(out: Path) -> str:
             cells.append(_median_iqr([value_at(d, budget) for d in runs], fmt="{:.0f}"))
         finals = [evaluations(d)[1][-1] for d in runs]
         cells.append(f"{sum(f < -400 for f in finals)}/{len(runs)}")
+        for threshold in THRESHOLDS:
+            stays = [steps_to_stay(d, threshold) for d in runs]
+            cells += [_median_iqr(stays, 1e6, none="never"), f"{sum(np.isfinite(stays))}/{len(runs)}"]
+        cells.append(" ".join(f"{f:.0f}" for f in finals))
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     lines.append("Medians over seeds with the interquartile range in brackets; 'never' where a quartile did not reach it.")
@@ -255,6 +288,7 @@ def main() -> None:
     parser.add_argument("--budget", type=int, default=max(BUDGETS))
     parser.add_argument("--eval-every", type=int, default=200_000)
     parser.add_argument("--seeds", type=int, default=SEEDS)
+    parser.add_argument("--first-seed", type=int, default=0, help="seeds first-seed .. first-seed + seeds - 1 (tuning: 100)")
     parser.add_argument("--output", type=Path, default=RESULTS)
     parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
@@ -265,7 +299,7 @@ def main() -> None:
         done = finished_runs(out)
         jobs = [
             (variant, seed, args.budget, args.eval_every, out)
-            for seed in range(args.seeds)
+            for seed in range(args.first_seed, args.first_seed + args.seeds)
             for variant in variants
             if f"{variant}_seed{seed}" not in done
         ]

@@ -318,3 +318,10 @@ def test_common_random_numbers_in_training_and_its_requirement():
         VBPPE("MlpPolicy", make_vec_pendulum(2), common_random_numbers=True, **REGRESSION)
     with pytest.raises(ValueError, match="common_random_numbers"):
         model.set_env(make_vec_pendulum(3))
+
+
+def test_kernel_none_is_each_candidates_own_mean():
+    theta, fitness, loc, scale, history = _estimate_case()
+    estimate = regression_estimate(theta, fitness, loc, scale, history, kernel="none")
+    np.testing.assert_array_equal(estimate.r_tilde, fitness.mean(axis=1))
+    assert not estimate.v_tilde.any() and estimate.fallback is None

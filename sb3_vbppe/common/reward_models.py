@@ -34,10 +34,11 @@ from torch import nn
 
 #: The reward models of ``VBPPE(reward_model=...)``.
 REWARD_MODELS = ("replicates", "regression")
-#: The regression's kernels: ``"rbf"`` (squared exponential in the whitened coordinates) or ``"linear"`` (Bayesian
-#: linear regression on them).
-KERNELS = ("rbf", "linear")
-Kernel = Literal["rbf", "linear"]
+#: The regression's kernels: ``"rbf"`` (squared exponential in the whitened coordinates), ``"linear"`` (Bayesian
+#: linear regression on them), or ``"none"``: no regression, each candidate's own mean fitness with ``v_tilde = 0``
+#: (the limit of a regression that smooths nothing, for ablations).
+KERNELS = ("rbf", "linear", "none")
+Kernel = Literal["rbf", "linear", "none"]
 #: ``reward_history`` of ``reward_model="regression"`` when not given: this iteration and the last 4.
 DEFAULT_REWARD_HISTORY = 4
 #: Fewer points than this: no fit (the fallback).
@@ -256,6 +257,8 @@ def regression_estimate(
     old_theta, old_fitness = history if history is not None else (np.zeros((0, theta.shape[1])), np.zeros(0))
     y = np.concatenate([mean_fitness, old_fitness])
     n_points = y.shape[0]
+    if kernel == "none":
+        return RewardEstimate(mean_fitness.copy(), np.zeros_like(mean_fitness), None, {"n_points": float(n_current)})
     if n_points < MIN_POINTS:
         return _fallback("too_few_points", mean_fitness, n_points)
     shift, spread = float(y.mean()), float(y.std())

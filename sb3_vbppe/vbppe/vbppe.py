@@ -67,7 +67,8 @@ class VBPPE(ParameterExplorationAlgorithm):
         parameters over this iteration and the last ``reward_history`` ones; works at ``K = 1``)
     :param reward_history: ``N`` >= 0, the earlier iterations the regression also fits on (default
         :data:`~sb3_vbppe.common.reward_models.DEFAULT_REWARD_HISTORY`); only with ``reward_model="regression"``
-    :param reward_model_kwargs: options of the regression: ``kernel`` (``"rbf"``, default, or ``"linear"``)
+    :param reward_model_kwargs: options of the regression: ``kernel`` (``"rbf"``, default, ``"linear"``, or ``"none"``:
+        each candidate's own mean fitness with ``v_tilde = 0``, the no-smoothing ablation)
     :param init_std: standard deviation of the initial Gaussian (the paper: 1)
     :param ensemble_size: ``M``, parameter vectors averaged when acting (``u*``); 0: act with the mean parameters
     :param reuse_iterations: ``L``: also weight the last ``L`` iterations' samples by importance sampling (paper

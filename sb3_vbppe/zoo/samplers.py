@@ -86,6 +86,17 @@ NET_ARCHS: dict[str, list[int]] = {"linear": [], "small": [16], "medium": [32, 3
 #: Whether to normalise observations ARS-style (``normalize_observations``), a categorical choice: ARS's "V2" needs it
 #: on MuJoCo's unscaled observations; the paper's Pendulum does without.
 NORMALIZE_OBSERVATIONS = (False, True)
+#: Whether to draw the candidates in mirrored pairs (``mirrored_sampling``; an odd ``population_size`` is rounded up).
+MIRRORED_SAMPLING = (False, True)
+#: VBPPE's reward models (``reward_model``). With ``"regression"`` ``K`` is searched from 1 (parameter
+#: ``regression_eval_episodes``), with its history (``reward_history``) and kernel (``regression_kernel``).
+REWARD_MODELS = ("replicates", "regression")
+#: ``reward_history`` of the regression: this iteration alone up to it and the last 8.
+REWARD_HISTORY_RANGE = (0, 8)
+#: Kernels of the regression.
+REGRESSION_KERNELS = ("rbf", "linear")
+#: ``common_random_numbers`` is not searched: in process it needs ``n_envs = J * K``, which the zoo's ``n_envs`` fixes
+#: before the trial samples ``J`` and ``K``; set it in the hyperparameter file where it applies.
 #: The activation of the hidden layers, not searched: tanh, as in the paper and the shipped entries.
 ACTIVATION_FN: type[nn.Module] = nn.Tanh
 
@@ -101,6 +112,12 @@ def convert_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     """
     params = dict(sampled_params)
     name = params.pop("net_arch")
+    if "regression_eval_episodes" in params:
+        params["n_eval_episodes"] = params.pop("regression_eval_episodes")
+    if "regression_kernel" in params:
+        params["reward_model_kwargs"] = {"kernel": params.pop("regression_kernel")}
+    if params.get("mirrored_sampling") and params["population_size"] % 2:
+        params["population_size"] += 1
     # The sampled network decides the policy too (it overrides the hyperparameter file's `policy`).
     params["policy"] = "LinearPolicy" if name == "linear" else "MlpPolicy"
     params["policy_kwargs"] = {"net_arch": list(NET_ARCHS[name]), "activation_fn": ACTIVATION_FN}
@@ -110,16 +127,20 @@ def convert_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
 def _sample_common(trial: optuna.Trial, n_envs: int, min_episodes: int) -> dict[str, Any]:
     """The parameters both algorithms search, raw (before :func:`convert_params`)."""
     lowest_population = max(POPULATION_SIZE_RANGE[0], math.ceil(n_envs / min_episodes))
-    return {
+    params: dict[str, Any] = {
         "population_size": trial.suggest_int(
             "population_size", lowest_population, max(POPULATION_SIZE_RANGE[1], lowest_population), log=True
         ),
-        "n_eval_episodes": trial.suggest_int("n_eval_episodes", min_episodes, MAX_EVAL_EPISODES, log=True),
+    }
+    if min_episodes < MAX_EVAL_EPISODES:
+        params["n_eval_episodes"] = trial.suggest_int("n_eval_episodes", min_episodes, MAX_EVAL_EPISODES, log=True)
+    return params | {
         "kl_bound": trial.suggest_float("kl_bound", *KL_BOUND_RANGE, log=True),
         "ess_fraction": trial.suggest_float("ess_fraction", *ESS_FRACTION_RANGE),
         "init_std": trial.suggest_float("init_std", *INIT_STD_RANGE, log=True),
         "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCHS)),
         "normalize_observations": trial.suggest_categorical("normalize_observations", list(NORMALIZE_OBSERVATIONS)),
+        "mirrored_sampling": trial.suggest_categorical("mirrored_sampling", list(MIRRORED_SAMPLING)),
     }
 
 
@@ -132,9 +153,19 @@ def sample_vbppe_params(trial: optuna.Trial, n_actions: int, n_envs: int, additi
     :param n_envs: number of training envs of the trial; the space keeps ``population_size * n_eval_episodes >= n_envs``
     :param additional_args: the zoo's extra information (unused)
     :return: ``population_size``, ``n_eval_episodes``, ``kl_bound``, ``ess_fraction``, ``init_std``,
-        ``normalize_observations``, ``policy_kwargs``
+        ``normalize_observations``, ``mirrored_sampling``, ``reward_model`` (with ``"regression"`` also
+        ``reward_history`` and ``reward_model_kwargs``), ``policy_kwargs``
     """
-    return convert_params(_sample_common(trial, n_envs, VBPPE_MIN_EVAL_EPISODES))
+    reward_model = trial.suggest_categorical("reward_model", list(REWARD_MODELS))
+    if reward_model == "replicates":
+        return convert_params({"reward_model": reward_model, **_sample_common(trial, n_envs, VBPPE_MIN_EVAL_EPISODES)})
+    # The regression works from one episode per candidate; its K has a parameter of its own (another range).
+    params = _sample_common(trial, n_envs, MAX_EVAL_EPISODES)
+    lowest = max(1, math.ceil(n_envs / params["population_size"]))
+    params["regression_eval_episodes"] = trial.suggest_int("regression_eval_episodes", lowest, MAX_EVAL_EPISODES, log=True)
+    params["reward_history"] = trial.suggest_int("reward_history", *REWARD_HISTORY_RANGE)
+    params["regression_kernel"] = trial.suggest_categorical("regression_kernel", list(REGRESSION_KERNELS))
+    return convert_params({"reward_model": reward_model, **params})
 
 
 def sample_ephe_rw_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
