@@ -31,9 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch as th
-from torch import nn
 
 from sb3_vbppe.common.distributions import SearchDistribution
+from sb3_vbppe.common.ring import IterationRing
 from sb3_vbppe.common.temperature import TemperatureSolution
 
 #: Reused samples with ``p(theta) / q(theta)`` below this are dropped.
@@ -77,9 +77,10 @@ def truncate_log_ratios(log_ratio: np.ndarray) -> np.ndarray:
     return np.minimum(log_ratio, log_mean + 0.5 * math.log(n))
 
 
-class ReuseBuffer(nn.Module):
+class ReuseBuffer(IterationRing):
     """
-    A ring of the last ``n_iterations`` iterations' samples.
+    A ring of the last ``n_iterations`` iterations' samples: their candidates ``theta``, ``log q`` and reward
+    estimates.
 
     :param n_iterations: ``L`` >= 1
     :param population_size: ``J``
@@ -90,33 +91,13 @@ class ReuseBuffer(nn.Module):
     log_q: th.Tensor
     r_tilde: th.Tensor
     v_tilde: th.Tensor
-    filled: th.Tensor
-    head: th.Tensor
 
     def __init__(self, n_iterations: int, population_size: int, n_params: int) -> None:
-        super().__init__()
-        self.n_iterations = n_iterations
-        self.register_buffer("theta", th.zeros(n_iterations, population_size, n_params, dtype=th.float64))
-        self.register_buffer("log_q", th.zeros(n_iterations, population_size, dtype=th.float64))
-        self.register_buffer("r_tilde", th.zeros(n_iterations, population_size, dtype=th.float64))
-        self.register_buffer("v_tilde", th.zeros(n_iterations, population_size, dtype=th.float64))
-        #: how many iterations the ring holds, and the slot the next one goes to
-        self.register_buffer("filled", th.zeros((), dtype=th.int64))
-        self.register_buffer("head", th.zeros((), dtype=th.int64))
+        super().__init__(n_iterations, population_size, dict(theta=(n_params,), log_q=(), r_tilde=(), v_tilde=()))
 
-    def add(self, theta: np.ndarray, log_q: np.ndarray, r_tilde: np.ndarray, v_tilde: np.ndarray) -> None:
+    def add(self, theta: np.ndarray, log_q: np.ndarray, r_tilde: np.ndarray, v_tilde: np.ndarray) -> None:  # type: ignore[override]
         """Keep one iteration's candidates, their ``log q`` and reward estimates (the oldest iteration drops out)."""
-        slot = int(self.head)
-        self.theta[slot] = th.as_tensor(theta, dtype=th.float64)
-        self.log_q[slot] = th.as_tensor(log_q, dtype=th.float64)
-        self.r_tilde[slot] = th.as_tensor(r_tilde, dtype=th.float64)
-        self.v_tilde[slot] = th.as_tensor(v_tilde, dtype=th.float64)
-        self.head.fill_((slot + 1) % self.n_iterations)
-        self.filled.fill_(min(int(self.filled) + 1, self.n_iterations))
-
-    def slots_newest_first(self) -> list[int]:
-        head, filled = int(self.head), int(self.filled)
-        return [(head - 1 - age) % self.n_iterations for age in range(filled)]
+        super().add(theta=theta, log_q=log_q, r_tilde=r_tilde, v_tilde=v_tilde)
 
     def pool(
         self,
@@ -190,5 +171,5 @@ def weigh_samples(
     weighted = WeightedSamples(pooled.theta, solution, pooled.n_reused)
     if pooled.n_reused and solution.status == "ess_at_zero":
         weighted = WeightedSamples(theta, solve(r_tilde, v_tilde, log_prob, None), 0)
-    buffer.add(theta, log_prob, r_tilde, v_tilde)
+    buffer.add(theta=theta, log_q=log_prob, r_tilde=r_tilde, v_tilde=v_tilde)
     return weighted

@@ -30,7 +30,8 @@ from typing import Any, Literal
 
 import numpy as np
 import torch as th
-from torch import nn
+
+from sb3_vbppe.common.ring import IterationRing
 
 #: The reward models of ``VBPPE(reward_model=...)``.
 REWARD_MODELS = ("replicates", "regression")
@@ -188,10 +189,10 @@ class RewardEstimate:
     diagnostics: dict[str, float] = field(default_factory=dict)
 
 
-class RewardHistory(nn.Module):
+class RewardHistory(IterationRing):
     """
-    The regression's data: a ring of the last ``n_iterations`` iterations' candidates and their mean fitness. Its
-    state lives in buffers, so it is saved, loaded and rolled back with the model.
+    The regression's data: a ring of the last ``n_iterations`` iterations' candidates ``theta`` and their mean
+    ``fitness``. Its state lives in buffers, so it is saved, loaded and rolled back with the model.
 
     :param n_iterations: ``N`` >= 1
     :param population_size: ``J``
@@ -200,32 +201,20 @@ class RewardHistory(nn.Module):
 
     theta: th.Tensor
     fitness: th.Tensor
-    filled: th.Tensor
-    head: th.Tensor
 
     def __init__(self, n_iterations: int, population_size: int, n_params: int) -> None:
-        super().__init__()
-        self.n_iterations = n_iterations
-        self.register_buffer("theta", th.zeros(n_iterations, population_size, n_params, dtype=th.float64))
-        self.register_buffer("fitness", th.zeros(n_iterations, population_size, dtype=th.float64))
-        self.register_buffer("filled", th.zeros((), dtype=th.int64))
-        self.register_buffer("head", th.zeros((), dtype=th.int64))
+        super().__init__(n_iterations, population_size, dict(theta=(n_params,), fitness=()))
 
-    def add(self, theta: np.ndarray, fitness: np.ndarray) -> None:
+    def add(self, theta: np.ndarray, fitness: np.ndarray) -> None:  # type: ignore[override]
         """Keep one iteration's candidates ``(J, D)`` and mean fitness ``(J,)`` (the oldest iteration drops out)."""
-        slot = int(self.head)
-        self.theta[slot] = th.as_tensor(theta, dtype=th.float64)
-        self.fitness[slot] = th.as_tensor(fitness, dtype=th.float64)
-        self.head.fill_((slot + 1) % self.n_iterations)
-        self.filled.fill_(min(int(self.filled) + 1, self.n_iterations))
+        super().add(theta=theta, fitness=fitness)
 
     def data(self) -> tuple[np.ndarray, np.ndarray]:
         """All kept candidates ``(n, D)`` and mean fitness ``(n,)``, newest iteration first."""
-        head, filled = int(self.head), int(self.filled)
-        slots = [(head - 1 - age) % self.n_iterations for age in range(filled)]
+        slots = self.slots_newest_first()
         if not slots:
             return np.zeros((0, self.theta.shape[-1])), np.zeros(0)
-        return self.theta[slots].reshape(-1, self.theta.shape[-1]).numpy(), self.fitness[slots].reshape(-1).numpy()
+        return self.rows("theta", slots).numpy(), self.rows("fitness", slots).numpy()
 
 
 def _fallback(name: str, mean_fitness: np.ndarray, n_points: int) -> RewardEstimate:

@@ -234,7 +234,7 @@ class VBPPE(ParameterExplorationAlgorithm):
             kernel,
         )
         if buffer is not None:
-            buffer.add(theta, np.asarray(fitness, dtype=np.float64).mean(axis=1))
+            buffer.add(theta=theta, fitness=np.asarray(fitness, dtype=np.float64).mean(axis=1))
         return estimate
 
     def _make_search_distribution(self, n_params: int) -> SearchDistribution:
