@@ -66,7 +66,7 @@ def variant_kwargs(name: str) -> dict[str, Any]:
     """
     The constructor settings a variant name gives beyond the paper's: ``J<n>`` population, ``K<n>`` episodes per
     candidate, ``L<n>`` reused iterations, ``A<h>x<h>...`` hidden layers (``A0``: linear), ``S<x>`` init_std,
-    ``D<x>`` KL bound, ``R<n>`` the reward regression with ``reward_history=n``, ``Glinear`` its linear kernel,
+    ``D<x>`` KL bound, ``E<x>`` ESS fraction, ``R<n>`` the reward regression with ``reward_history=n``, ``Glinear`` its linear kernel,
     ``M`` mirrored sampling, ``C`` common random numbers; e.g. ``vbppe_J16_K4_L2_A16_S0.5_D1``, ``vbppe_J26_K1_R4_M_C``.
     """
     algo, population, episodes, reuse = parse_variant(name)
@@ -80,6 +80,8 @@ def variant_kwargs(name: str) -> dict[str, Any]:
         kwargs["init_std"] = float(tokens["S"])
     if "D" in tokens:
         kwargs["kl_bound"] = float(tokens["D"])
+    if "E" in tokens:
+        kwargs["ess_fraction"] = float(tokens["E"])
     if "R" in tokens:
         kwargs["reward_model"] = "regression"
         kwargs["reward_history"] = int(tokens["R"])
@@ -227,7 +229,7 @@ def figure(curves: dict[str, list[dict[str, np.ndarray]]], out: Path) -> None:
 
     def extras(variant: str) -> str:
         algo = parse_variant(variant)[0]
-        return "_".join(t for t in variant[len(algo) + 1 :].split("_") if t[0] in "ASD")
+        return "_".join(t for t in variant[len(algo) + 1 :].split("_") if t[0] in "ASDERGMC")
 
     # Panels: per algorithm, the K sweep for each J; the reuse sweep with its L = 0 baseline; other settings.
     panels: dict[tuple[str, str], list[tuple[str, str]]] = {}
