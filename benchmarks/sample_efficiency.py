@@ -66,8 +66,9 @@ def variant_kwargs(name: str) -> dict[str, Any]:
     """
     The constructor settings a variant name gives beyond the paper's: ``J<n>`` population, ``K<n>`` episodes per
     candidate, ``L<n>`` reused iterations, ``A<h>x<h>...`` hidden layers (``A0``: linear), ``S<x>`` init_std,
-    ``D<x>`` KL bound, ``E<x>`` ESS fraction, ``R<n>`` the reward regression with ``reward_history=n``, ``Glinear`` its linear kernel,
-    ``M`` mirrored sampling, ``C`` common random numbers; e.g. ``vbppe_J16_K4_L2_A16_S0.5_D1``, ``vbppe_J26_K1_R4_M_C``.
+    ``D<x>`` KL bound, ``E<x>`` ESS fraction, ``R<n>`` the reward regression with ``reward_history=n``, ``G<kernel>``
+    its kernel, ``M`` mirrored sampling, ``C`` common random numbers; e.g. ``vbppe_J16_K4_L2_A16_S0.5_D1``,
+    ``vbppe_J26_K1_R4_M_C``.
     """
     algo, population, episodes, reuse = parse_variant(name)
     tokens = {token[0]: token[1:] for token in name[len(algo) + 1 :].split("_")}
