@@ -45,6 +45,7 @@ def train_and_score(algo: str, env_id: str, params: dict[str, Any], seed: int, s
 
 def entry_params(algo: str, env_id: str) -> dict[str, Any]:
     """The packaged entry of ``env_id`` as raw parameters of the search space (:mod:`sb3_vbppe.zoo.samplers`)."""
+    from sb3_vbppe.common.reward_models import DEFAULT_REWARD_HISTORY
     from sb3_vbppe.zoo import load_entry
     from sb3_vbppe.zoo.samplers import NET_ARCHS
 
@@ -58,8 +59,15 @@ def entry_params(algo: str, env_id: str) -> dict[str, Any]:
     params: dict[str, Any] = {key: entry[key] for key in keys}
     params["net_arch"] = names[0]
     params["normalize_observations"] = bool(entry.get("normalize_observations", False))
+    params["mirrored_sampling"] = bool(entry.get("mirrored_sampling", False))
     if algo == "ephe_rw":
         params["min_std"] = entry["min_std"]
+        return params
+    params["reward_model"] = entry.get("reward_model", "replicates")
+    if params["reward_model"] == "regression":  # the regression's K and options have parameters of their own
+        params["regression_eval_episodes"] = params.pop("n_eval_episodes")
+        params["reward_history"] = entry.get("reward_history", DEFAULT_REWARD_HISTORY)
+        params["regression_kernel"] = entry.get("reward_model_kwargs", {}).get("kernel", "rbf")
     return params
 
 

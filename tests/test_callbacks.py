@@ -184,3 +184,20 @@ def test_record_is_saved_and_loaded(tmp_path):
     for name in ("returns", "lengths", "r_tilde", "v_tilde"):
         np.testing.assert_array_equal(getattr(loaded.last_iteration, name), getattr(model.last_iteration, name))
     assert loaded.last_iteration.solution.beta == model.last_iteration.solution.beta
+
+
+def test_the_readme_iteration_callback_example(capsys):
+    """The README's PrintEss example, as printed there: it prints each iteration and stops at a population mean of -200."""
+    import re
+    import textwrap
+
+    readme = (__import__("pathlib").Path(__file__).resolve().parents[1] / "README.md").read_text()
+    example = re.search(r"```python\n( *from sb3_vbppe import IterationCallback\n.+?)```", readme, re.S)
+    assert example is not None
+    namespace: dict = {}
+    exec(textwrap.dedent(example.group(1)), namespace)
+    callback = namespace["PrintEss"]()
+    model = VBPPE("MlpPolicy", make_vec_pendulum(16), **SMALL).learn(3 * ITER, callback=callback, log_interval=None)
+    lines = capsys.readouterr().out.splitlines()
+    assert [int(line.split()[0]) for line in lines] == list(range(1, model.n_iterations + 1))
+    assert model.n_iterations == 3 or model.last_iteration.returns.mean() >= -200

@@ -116,6 +116,22 @@ def test_same_run_for_any_layout(algo, two_workers):
     np.testing.assert_allclose(model.last_iteration.returns, reference.last_iteration.returns, rtol=1e-9)
 
 
+def test_regression_mirrored_and_common_random_numbers_same_for_any_layout(two_workers):
+    """The reward regression's data, mirrored pairs and shared episode seeds: one run whatever the layout."""
+    options = dict(SMALL, n_eval_episodes=2, reward_model="regression", reward_history=2)
+    options |= dict(mirrored_sampling=True, common_random_numbers=True)
+    steps = 3 * ITER // 2  # K = 2 of SMALL's 4: three iterations
+    reference = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **options).learn(steps, log_interval=None)
+    assert reference.n_iterations == 3 and reference.last_iteration.reward_fallback is None
+    returns = reference.last_iteration.returns
+    assert len(set(returns[:, 0])) > 1  # the candidates differ, their episodes' initial states do not
+    with RayEvaluator("Pendulum-v1", num_workers=3, chunks_per_worker=2) as evaluator:
+        model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **options).learn(steps, log_interval=None)
+    assert_same_state(reference, model)
+    for key, value in reference.reward_buffer.state_dict().items():
+        assert th.equal(value, model.reward_buffer.state_dict()[key]), key
+
+
 def test_observation_normalisation_same_for_any_layout():
     """Workers return per-job observation sums: the normaliser, hence the run, is the same for any layout."""
     models = []

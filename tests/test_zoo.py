@@ -200,16 +200,16 @@ def test_samplers_give_valid_constructor_kwargs(algo, n_envs):
         model = ZOO_ALGOS[algo](env=env, **kwargs)
         assert model.policy_kwargs["activation_fn"] is ACTIVATION_FN
         study.tell(trial, 0.0)
-    assert set(study.trials[0].params) == {
-        "population_size",
-        "n_eval_episodes",
-        "kl_bound",
-        "ess_fraction",
-        "init_std",
-        "net_arch",
-        "normalize_observations",
-        *(["min_std"] if algo == "ephe_rw" else []),
-    }
+    common = {"population_size", "kl_bound", "ess_fraction", "init_std", "net_arch", "normalize_observations"}
+    common |= {"mirrored_sampling"}
+    for trial in study.trials:
+        if algo == "ephe_rw":
+            assert set(trial.params) == common | {"n_eval_episodes", "min_std"}
+        elif trial.params["reward_model"] == "replicates":
+            assert set(trial.params) == common | {"reward_model", "n_eval_episodes"}
+        else:
+            regression = {"reward_model", "regression_eval_episodes", "reward_history", "regression_kernel"}
+            assert set(trial.params) == common | regression
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -236,14 +236,43 @@ def test_samplers_corners_construct(algo):
             "init_std": samplers.INIT_STD_RANGE[end],
             "net_arch": net_arch,
             "normalize_observations": bool(end),
+            "mirrored_sampling": bool(end),
         }
         if algo == "ephe_rw":
             params["min_std"] = samplers.MIN_STD_RANGE[end]
+        else:
+            params["reward_model"] = "replicates"
         kwargs = SAMPLERS[algo](optuna.trial.FixedTrial(params), 1, 16, {})
+        assert kwargs["mirrored_sampling"] is bool(end) and (kwargs["population_size"] % 2 == 0 or not end)
         assert kwargs["policy_kwargs"]["net_arch"] == NET_ARCHS[net_arch]
         assert kwargs["policy"] == ("LinearPolicy" if net_arch == "linear" else "MlpPolicy")
         model = ZOO_ALGOS[algo](env=env, **kwargs)
         assert (model.policy.obs_normalizer is not None) == bool(end)
+
+
+def test_vbppe_sampler_regression_corners_construct():
+    """The regression's corners: one episode per candidate, no history or the longest, both kernels, mirrored."""
+    from sb3_vbppe.zoo import samplers
+
+    env = make_vec_env("Pendulum-v1", n_envs=2)
+    for end, kernel in [(0, "rbf"), (1, "linear")]:
+        params = {
+            "reward_model": "regression",
+            "population_size": samplers.POPULATION_SIZE_RANGE[end] + 1,
+            "kl_bound": samplers.KL_BOUND_RANGE[end],
+            "ess_fraction": samplers.ESS_FRACTION_RANGE[end],
+            "init_std": samplers.INIT_STD_RANGE[end],
+            "net_arch": "small",
+            "normalize_observations": False,
+            "mirrored_sampling": True,
+            "regression_eval_episodes": 1 if end == 0 else MAX_EVAL_EPISODES,
+            "reward_history": samplers.REWARD_HISTORY_RANGE[end],
+            "regression_kernel": kernel,
+        }
+        kwargs = SAMPLERS["vbppe"](optuna.trial.FixedTrial(params), 1, 16, {})
+        assert kwargs["reward_model_kwargs"] == {"kernel": kernel} and kwargs["population_size"] % 2 == 0
+        model = ZOO_ALGOS["vbppe"](env=env, **kwargs)
+        assert model.reward_model == "regression" and model.n_eval_episodes == params["regression_eval_episodes"]
 
 
 class AlwaysPrune(optuna.pruners.BasePruner):
