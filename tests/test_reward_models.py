@@ -325,3 +325,11 @@ def test_kernel_none_is_each_candidates_own_mean():
     estimate = regression_estimate(theta, fitness, loc, scale, history, kernel="none")
     np.testing.assert_array_equal(estimate.r_tilde, fitness.mean(axis=1))
     assert not estimate.v_tilde.any() and estimate.fallback is None
+
+
+def test_the_regression_data_cannot_change_size_at_load(tmp_path):
+    VBPPE("MlpPolicy", make_vec_pendulum(4), **REGRESSION).learn(ITER).save(tmp_path / "model.zip")
+    for kwargs in (dict(reward_history=3), dict(reward_model="replicates")):
+        with pytest.raises(ValueError, match="cannot change at load time"):
+            VBPPE.load(tmp_path / "model.zip", **kwargs)
+    assert VBPPE.load(tmp_path / "model.zip", reward_history=2).reward_history == 2

@@ -163,6 +163,9 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy, "LinearPolicy": LinearPolicy}
+    #: Hyperparameters that size saved search state (with their value in files that lack them): ``load`` refuses to
+    #: change them.
+    _fixed_at_load: ClassVar[dict[str, Any]] = {"reuse_iterations": 0}
     policy: ParameterPolicy
     search_distribution: SearchDistribution
     rng: GeneratorState
@@ -581,12 +584,13 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             path.seek(0)
         ensemble_size = kwargs.pop("ensemble_size", None)
         evaluator = kwargs.pop("evaluator", None)
-        saved_reuse = data.get("reuse_iterations", 0) if data else 0
-        if "reuse_iterations" in kwargs and kwargs["reuse_iterations"] != saved_reuse:
-            raise ValueError(
-                f"reuse_iterations cannot change at load time (saved: {saved_reuse}, asked: {kwargs['reuse_iterations']}): "
-                "the reuse buffer is part of the saved search state"
-            )
+        for name, default in cls._fixed_at_load.items():
+            saved = data.get(name, default) if data else default
+            if name in kwargs and kwargs[name] != saved:
+                raise ValueError(
+                    f"{name} cannot change at load time (saved: {saved!r}, asked: {kwargs[name]!r}): the data it keeps "
+                    "is part of the saved search state"
+                )
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         for name in _LEGACY_ATTRIBUTES:
             model.__dict__.pop(name, None)

@@ -95,6 +95,7 @@ class VBPPE(ParameterExplorationAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy, "LinearPolicy": LinearPolicy}
     search_distribution: DiagonalStudentT
+    _fixed_at_load: ClassVar[dict[str, Any]] = {"reuse_iterations": 0, "reward_model": "replicates", "reward_history": None}
 
     def __init__(
         self,
