@@ -198,8 +198,9 @@ def report(out: Path) -> str:
     lines = [
         "| variant | seeds | steps to u* >= -200 (1e6) | reached | steps to u* >= -170 (1e6) | reached | "
         + " | ".join(f"u* at {b / 1e6:g}e6" for b in BUDGETS)
-        + " | final u* < -400 | stays >= -200 from (1e6) | stays | stays >= -170 from (1e6) | stays | final u* per seed |",
-        "|---|---:|---:|---:|---:|---:|" + "---:|" * len(BUDGETS) + "---:|---:|---:|---:|---:|---|",
+        + " | final u* < -400 | stays >= -200 from (1e6) | stays | stays >= -170 from (1e6) | stays | final u* per seed"
+        + " | final u* | entropy / param at the end |",
+        "|---|---:|---:|---:|---:|---:|" + "---:|" * len(BUDGETS) + "---:|---:|---:|---:|---:|---|---:|---:|",
     ]
     for variant in sorted(curves, key=lambda v: (parse_variant(v)[0], parse_variant(v)[1:])):
         runs = curves[variant]
@@ -215,6 +216,8 @@ def report(out: Path) -> str:
             stays = [steps_to_stay(d, threshold) for d in runs]
             cells += [_median_iqr(stays, 1e6, none="never"), f"{sum(np.isfinite(stays))}/{len(runs)}"]
         cells.append(" ".join(f"{f:.0f}" for f in finals))
+        cells.append(f"{np.median(finals):.0f}")
+        cells.append(f"{np.median([d['entropy_per_param'][-1] for d in runs]):.2f}")
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     lines.append("Medians over seeds with the interquartile range in brackets; 'never' where a quartile did not reach it.")

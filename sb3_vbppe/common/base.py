@@ -329,9 +329,9 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         return ["policy", "search_distribution", "rng", *self._search_state_modules()], []
 
     def _excluded_save_params(self) -> list[str]:
-        # Models hold no evaluator, as they hold no env: load(path, evaluator=...) attaches one. The search-state
-        # modules go with the torch state dicts.
-        return [*super()._excluded_save_params(), "evaluator", "reuse_buffer", "reward_buffer"]
+        # Models hold no evaluator, as they hold no env: load(path, evaluator=...) attaches one. The reuse buffer goes
+        # with the torch state dicts.
+        return [*super()._excluded_save_params(), "evaluator", "reuse_buffer"]
 
     def set_evaluator(self, evaluator: Evaluator | None) -> None:
         """

@@ -213,6 +213,9 @@ class VBPPE(ParameterExplorationAlgorithm):
                 stacklevel=2,
             )
 
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "reward_buffer"]  # saved with the torch state dicts
+
     def _search_state_modules(self) -> dict[str, nn.Module]:
         modules = super()._search_state_modules()
         buffer = getattr(self, "reward_buffer", None)
