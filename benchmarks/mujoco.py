@@ -54,8 +54,46 @@ TASKS: dict[str, int] = {
     "InvertedDoublePendulum-v5": 1_000_000,
     "Hopper-v5": 3_000_000,
     "HalfCheetah-v5": 3_000_000,
+    "Walker2d-v5": 3_000_000,
 }
-ALGOS = ("vbppe", "ephe_rw", "ars")
+#: VBPPE settings beyond the packaged entries (issue 23): name -> (algorithm, overrides of its entry on every task).
+#: ``vbppe_k1`` / ``vbppe_k2``: one / two episodes per candidate, each candidate's own mean return with ``v_tilde = 0``
+#: (``kernel="none"``), common random numbers; ``vbppe_k2i``: two episodes per candidate, each candidate's own mean with
+#: the noise variance pooled over the population (``kernel="independent"``), common random numbers
+#: (``results/reward_model.md`` measures all three on Pendulum).
+VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "vbppe_k1": (
+        "vbppe",
+        dict(
+            n_eval_episodes=1,
+            reward_model="regression",
+            reward_history=0,
+            reward_model_kwargs=dict(kernel="none"),
+            common_random_numbers=True,
+        ),
+    ),
+    "vbppe_k2": (
+        "vbppe",
+        dict(
+            n_eval_episodes=2,
+            reward_model="regression",
+            reward_history=0,
+            reward_model_kwargs=dict(kernel="none"),
+            common_random_numbers=True,
+        ),
+    ),
+    "vbppe_k2i": (
+        "vbppe",
+        dict(
+            n_eval_episodes=2,
+            reward_model="regression",
+            reward_history=0,
+            reward_model_kwargs=dict(kernel="independent"),
+            common_random_numbers=True,
+        ),
+    ),
+}
+ALGOS = ("vbppe", "ephe_rw", "ars", *VARIANTS)
 SEEDS = 5
 EVAL_EPISODES = 10
 EVAL_POINTS = 20
@@ -63,6 +101,9 @@ EVAL_SEED_OFFSET = 3_000_000
 #: What the RL Zoo's benchmark table reports for ARS (one run each, at the zoo's budgets), for the README's comparison
 #: and as the normalising score (see :data:`REFERENCE_SCORES`).
 ZOO_ARS_REPORTED = {"Swimmer-v5": 355.0, "Hopper-v5": 3344.0, "HalfCheetah-v5": 4815.0}
+#: Walker2d is not in the zoo's benchmark table; the zoo's published ARS agent for Walker2d-v3 (its model card on the
+#: Hugging Face hub, ``sb3/ars-Walker2d-v3``, 7.5e7 steps) reports a mean return of 2958.4.
+ZOO_ARS_REPORTED["Walker2d-v5"] = 2958.4
 #: Scores are normalised per task as ``(score - random) / (reference - random)``: the reference is the zoo's ARS score
 #: where it reports one, and for InvertedDoublePendulum the task's ceiling (10 per step for 1000 steps is its largest
 #: possible return; the best policies get about 9,360). ``random`` is a uniformly random policy's mean return,
@@ -78,6 +119,12 @@ def zoo_entry(algo: str, task: str) -> dict[str, Any]:
     The hyperparameters of ``algo`` for ``task``: ours from the packaged files (:func:`sb3_vbppe.zoo.load_entry`),
     ARS's from rl_zoo3's ``ars.yml`` (the ``-v4`` entry of a ``-v5`` task, else :data:`ARS_FALLBACK`), read the same way.
     """
+    if algo in VARIANTS:
+        base, overrides = VARIANTS[algo]
+        entry = {**zoo_entry(base, task), **overrides}
+        if entry.get("common_random_numbers"):  # in process: one env per episode of an iteration
+            entry["n_envs"] = int(entry["population_size"]) * int(entry["n_eval_episodes"])
+        return entry
     if algo != "ars":
         from sb3_vbppe.zoo import load_entry
 
@@ -139,7 +186,8 @@ def build(
             address=ray_address,
             init_kwargs=None if ray_address is not None else local,
         )
-    return {"vbppe": VBPPE, "ephe_rw": EPHERW}[algo](policy, env, seed=seed, **params), env
+    base = VARIANTS[algo][0] if algo in VARIANTS else algo
+    return {"vbppe": VBPPE, "ephe_rw": EPHERW}[base](policy, env, seed=seed, **params), env
 
 
 def evaluate(
@@ -222,11 +270,13 @@ def random_scores(out: Path, episodes: int = 100) -> dict[str, float]:
     import gymnasium as gym
 
     path = out / "random_scores.csv"
+    scores: dict[str, float] = {}
     if path.exists():
         with open(path) as file:
-            return {row["task"]: float(row["random"]) for row in csv.DictReader(file)}
-    scores = {}
-    for task in TASKS:
+            scores = {row["task"]: float(row["random"]) for row in csv.DictReader(file)}
+        if all(task in scores for task in TASKS):
+            return scores
+    for task in (t for t in TASKS if t not in scores):
         env = gym.make(task)
         env.action_space.seed(0)
         total = 0.0
@@ -246,17 +296,71 @@ def random_scores(out: Path, episodes: int = 100) -> dict[str, float]:
     return scores
 
 
+def finals_from_log(text: str) -> list[tuple[str, str, int, float, int]]:
+    """
+    ``(algo, task, seed, final score, wall seconds)`` of every run a ``run.log`` of this benchmark reports as done, the
+    last report of a run winning, except in sections whose ``#`` heading says their runs are "not in the table" (the
+    log of issue 11 has one such section, and its InvertedDoublePendulum runs of VBPPE were rerun with the tuned entry,
+    the section saying "tuned entry"; for those the tuned entry's report is kept).
+    """
+    import re
+
+    finals: dict[tuple[str, str, int], tuple[float, int]] = {}
+    section = ""
+    for line in text.splitlines():
+        if line.startswith("#"):
+            section = line
+            continue
+        match = re.match(r"done: (\S+) (\S+) seed (\d+): (\d+) s, final (-?[\d.]+)", line)
+        if match is None or "not in the table" in section:
+            continue
+        key = (match[1], match[2], int(match[3]))
+        retuned = match[1] == "vbppe" and match[2] == "InvertedDoublePendulum-v5"
+        if key in finals and retuned and "tuned entry" not in section:
+            continue
+        finals[key] = (float(match[5]), int(match[4]))
+    return [(*key, *value) for key, value in sorted(finals.items())]
+
+
+#: Final scores of runs whose curves are not kept (``algo,task,seed,final,wall_seconds``): a results folder may carry
+#: them in this file, and the report uses them where it has no curve of that run (final-score tables only).
+RECORDED_FINALS = "recorded_finals.csv"
+
+
+def import_log(out: Path, log: Path) -> None:
+    """Write the final scores that ``log`` (a ``run.log`` of this benchmark) reports into ``out``'s recorded finals."""
+    columns = ["algo", "task", "seed", "final", "wall_seconds"]
+    rows = [dict(zip(columns, row, strict=True)) for row in finals_from_log(log.read_text())]
+    write_rows(out / RECORDED_FINALS, columns, rows)
+
+
 def load_runs(out: Path) -> dict[tuple[str, str], list[dict[str, np.ndarray]]]:
+    """Each (algorithm, task)'s runs, seeds in order: the curves in ``runs/``, else the folder's recorded finals."""
+    recorded: dict[tuple[str, str, int], tuple[float, float]] = {}
+    if (out / RECORDED_FINALS).exists():
+        with open(out / RECORDED_FINALS) as file:
+            for row in csv.DictReader(line for line in file if not line.startswith("#")):
+                recorded[row["algo"], row["task"], int(row["seed"])] = (float(row["final"]), float(row["wall_seconds"]))
     runs: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
     for algo in ALGOS:
         for task in TASKS:
-            for seed in range(100):
+            for seed in range(200):
                 path = out / "runs" / f"{algo}_{task}_seed{seed}.csv"
-                if not path.exists():
+                if path.exists():
+                    with open(path) as file:
+                        rows = list(csv.DictReader(file))
+                    data = {c: np.array([float(r[c]) if r[c] != "" else np.nan for r in rows]) for c in COLUMNS}
+                elif (algo, task, seed) in recorded:
+                    final, seconds = recorded[algo, task, seed]
+                    data = dict(
+                        timesteps=np.array([float(TASKS[task])]),
+                        eval_return=np.array([final]),
+                        eval_std=np.array([np.nan]),
+                        eval_mean_policy=np.array([np.nan]),
+                        wall_seconds=np.array([seconds]),
+                    )
+                else:
                     continue
-                with open(path) as file:
-                    rows = list(csv.DictReader(file))
-                data = {c: np.array([float(r[c]) if r[c] != "" else np.nan for r in rows]) for c in COLUMNS}
                 runs.setdefault((algo, task), []).append(data)
     return runs
 
@@ -273,9 +377,10 @@ def report(out: Path, random_episodes: int = 100) -> str:
         "| task | budget | algorithm | seeds | final score: IQM [95% CI] | mean [95% CI] | mean-parameter policy (mean) |",
         "|---|---:|---|---:|---:|---:|---:|",
     ]
-    finals: dict[str, dict[str, np.ndarray]] = {algo: {} for algo in ALGOS}
+    present = [algo for algo in ALGOS if any((algo, task) in runs for task in TASKS)]
+    finals: dict[str, dict[str, np.ndarray]] = {algo: {} for algo in present}
     for task, budget in TASKS.items():
-        for algo in ALGOS:
+        for algo in present:
             seeds = runs.get((algo, task), [])
             if not seeds:
                 continue
@@ -285,7 +390,7 @@ def report(out: Path, random_episodes: int = 100) -> str:
             iqm, iqm_ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000)
             mean, mean_ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_mean(x)]), reps=2000)
             mean_policy = "-"
-            if algo != "ars":
+            if algo != "ars" and not any(np.isnan(d["eval_mean_policy"][-1]) for d in seeds):
                 mean_policy = f"{np.mean([d['eval_mean_policy'][-1] for d in seeds]):.1f}"
             lines.append(
                 f"| {task} | {budget:.0e} | {algo} | {len(seeds)} | {iqm[algo][0]:.1f} [{iqm_ci[algo][0, 0]:.1f}, "
@@ -293,16 +398,16 @@ def report(out: Path, random_episodes: int = 100) -> str:
                 f"{mean_policy} |"
             )
     # Aggregate over the tasks every algorithm has runs of, with normalised scores.
-    common = [t for t in TASKS if all(t in finals[a] for a in ALGOS)]
+    common = [t for t in TASKS if all(t in finals[a] for a in present)]
     if common:
-        n_seeds = min(finals[a][t].shape[0] for a in ALGOS for t in common)
+        n_seeds = min(finals[a][t].shape[0] for a in present for t in common)
 
         def normalised(algo: str) -> np.ndarray:
             return np.array(
                 [(finals[algo][t][:n_seeds, 0] - random[t]) / (REFERENCE_SCORES[t] - random[t]) for t in common]
             ).T  # (seeds, tasks)
 
-        scores = {algo: normalised(algo) for algo in ALGOS}
+        scores = {algo: normalised(algo) for algo in present}
         aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])  # noqa: E731
         point, ci = rly.get_interval_estimates(scores, aggregate, reps=2000)
         references = ", ".join(f"{t} {REFERENCE_SCORES[t]:g}" for t in common)
@@ -314,7 +419,7 @@ def report(out: Path, random_episodes: int = 100) -> str:
             "",
         ]
         lines += ["| algorithm | IQM [95% CI] | mean [95% CI] |", "|---|---:|---:|"]
-        for algo in ALGOS:
+        for algo in present:
             lines.append(
                 f"| {algo} | {point[algo][0]:.3f} [{ci[algo][0, 0]:.3f}, {ci[algo][1, 0]:.3f}] | "
                 f"{point[algo][1]:.3f} [{ci[algo][0, 1]:.3f}, {ci[algo][1, 1]:.3f}] |"
@@ -386,10 +491,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seeds", type=int, default=SEEDS)
-    parser.add_argument("--algos", nargs="*", default=list(ALGOS), choices=list(ALGOS))
+    parser.add_argument("--first-seed", type=int, default=0, help="seeds first-seed .. first-seed + seeds - 1 (tuning: 100)")
+    parser.add_argument("--budget", type=int, default=None, help="env steps of every run (default: each task's budget)")
+    parser.add_argument("--algos", nargs="*", default=["vbppe", "ephe_rw", "ars"], choices=list(ALGOS))
     parser.add_argument("--tasks", nargs="*", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--output", type=Path, default=RESULTS)
     parser.add_argument("--report-only", action="store_true")
+    parser.add_argument(
+        "--import-log",
+        type=Path,
+        default=None,
+        help=f"write the final scores a run.log reports into the output folder's {RECORDED_FINALS}, then report",
+    )
     parser.add_argument("--smoke", action="store_true", help="2,000 steps per run, 1 seed, 2 evaluations of 1 episode")
     parser.add_argument("--ray-workers", type=int, default=0, help="VBPPE/EPHE-RW episodes on this many Ray workers")
     parser.add_argument("--ray-address", default=None, help="the Ray cluster to use (default: a local instance)")
@@ -402,13 +515,15 @@ def main() -> None:
         parser.error("--ray-workers with --workers > 1 needs --ray-address: each run process would start its own Ray")
     os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # loopback only (inherited by the runs)
     out = args.output
-    if not args.report_only:
-        budget_of = (lambda task: 2_000) if args.smoke else (lambda task: TASKS[task])
+    if args.import_log is not None:
+        import_log(out, args.import_log)
+    if not args.report_only and args.import_log is None:
+        budget_of = (lambda task: 2_000) if args.smoke else (lambda task: args.budget or TASKS[task])
         points, episodes = (2, 1) if args.smoke else (EVAL_POINTS, EVAL_EPISODES)
         ray = (args.ray_workers, args.ray_address)
         jobs = [
             (algo, task, seed, budget_of(task), max(budget_of(task) // points, 1), episodes, out, *ray)
-            for seed in range(1 if args.smoke else args.seeds)
+            for seed in range(args.first_seed, args.first_seed + (1 if args.smoke else args.seeds))
             for task in args.tasks
             for algo in args.algos
             if not (out / "runs" / f"{algo}_{task}_seed{seed}.csv").exists()
@@ -417,7 +532,8 @@ def main() -> None:
     text = report(out, 3 if args.smoke else 100)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(text + "\n")
-    (out.parent / f"{out.name}.md").write_text(summary_page(out, text))
+    if out.resolve() == RESULTS:  # the issue-11 study's page; other folders have their own, hand-written pages
+        (out.parent / f"{out.name}.md").write_text(summary_page(out, text))
     print(text)
 
 
@@ -428,7 +544,7 @@ def summary_page(out: Path, table: str) -> str:
     runs = load_runs(out)
     finished = sum(len(seeds) for seeds in runs.values())
     seconds = sum(float(d["wall_seconds"][-1]) for seeds in runs.values() for d in seeds)
-    expected = len(ALGOS) * len(TASKS) * SEEDS
+    expected = len({a for a, _ in runs}) * len({t for _, t in runs}) * SEEDS
     minutes = {key: [float(d["wall_seconds"][-1]) / 60 for d in seeds] for key, seeds in runs.items() if seeds}
     slowest = sorted(minutes, key=lambda key: -float(np.median(minutes[key])))[:2]
     longest = ", ".join(f"{a} on {t} ({min(minutes[a, t]):.0f}-{max(minutes[a, t]):.0f} min)" for a, t in slowest)

@@ -239,3 +239,62 @@ def test_performance_profile_legend_names_each_line():
     for label, handle in zip(labels, legend.legend_handles, strict=True):
         assert handle.get_color() == colours[label]
     plt.close(fig)
+
+
+def test_mujoco_final_scores_from_a_run_log(tmp_path):
+    """``--import-log``: the last report of each run wins, except in sections that say their runs are not in the table."""
+    from benchmarks import mujoco
+
+    log = "\n".join(
+        [
+            "60 runs to do with 2 workers",
+            "done: vbppe Swimmer-v5 seed 0: 336 s, final 342.9  [337 s]",
+            "done: vbppe InvertedDoublePendulum-v5 seed 0: 169 s, final 9352.6  [506 s]",
+            "# 09:46: seed 0 with an offset (these two runs are not in the table)",
+            "done: vbppe Hopper-v5 seed 0: 900 s, final 629.7  [900 s]",
+            "# 11:26: the tuned entry",
+            "done: vbppe InvertedDoublePendulum-v5 seed 0: 150 s, final 200.5  [150 s]",
+            "# 12:00: a later section",
+            "done: vbppe InvertedDoublePendulum-v5 seed 0: 99 s, final 1.0  [99 s]",
+            "done: vbppe Hopper-v5 seed 0: 1000 s, final 1027.5  [1000 s]",
+            "done: ars Swimmer-v5 seed 0: 637 s, final -208.5  [973 s]",
+        ]
+    )
+    assert mujoco.finals_from_log(log) == [
+        ("ars", "Swimmer-v5", 0, -208.5, 637),
+        ("vbppe", "Hopper-v5", 0, 1027.5, 1000),
+        ("vbppe", "InvertedDoublePendulum-v5", 0, 200.5, 150),
+        ("vbppe", "Swimmer-v5", 0, 342.9, 336),
+    ]
+    (tmp_path / "run.log").write_text(log)
+    out = tmp_path / "study"
+    mujoco.import_log(out, tmp_path / "run.log")
+    runs = mujoco.load_runs(out)
+    assert set(runs) == {
+        ("vbppe", "Swimmer-v5"),
+        ("vbppe", "InvertedDoublePendulum-v5"),
+        ("vbppe", "Hopper-v5"),
+        ("ars", "Swimmer-v5"),
+    }
+    assert runs["vbppe", "InvertedDoublePendulum-v5"][0]["eval_return"].tolist() == [200.5]
+    assert runs["ars", "Swimmer-v5"][0]["timesteps"].tolist() == [mujoco.TASKS["Swimmer-v5"]]
+    # A run's curve takes the place of its recorded final score.
+    mujoco.write_rows(
+        out / "runs" / "vbppe_Swimmer-v5_seed0.csv",
+        mujoco.COLUMNS,
+        [dict(timesteps=2_000_000, eval_return=300.0, eval_std=1.0, eval_mean_policy=299.0, wall_seconds=5.0)],
+    )
+    assert mujoco.load_runs(out)["vbppe", "Swimmer-v5"][0]["eval_return"].tolist() == [300.0]
+
+
+def test_mujoco_variants_are_their_entry_with_the_overrides():
+    pytest.importorskip("rl_zoo3")
+    from benchmarks import mujoco
+
+    for task in mujoco.TASKS:
+        base = mujoco.zoo_entry("vbppe", task)
+        for name, (algo, overrides) in mujoco.VARIANTS.items():
+            entry = mujoco.zoo_entry(name, task)
+            assert algo == "vbppe" and entry == {**base, **overrides, "n_envs": entry["n_envs"]}
+            # common random numbers in process: one env per episode of an iteration
+            assert entry["n_envs"] == entry["population_size"] * entry["n_eval_episodes"]

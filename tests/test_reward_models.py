@@ -18,6 +18,7 @@ from sb3_vbppe.common.reward_models import (
     NOISE_RATIOS,
     gp_posterior,
     kernel_matrices,
+    pooled_noise_variance,
     rank_correlation,
     regression_estimate,
 )
@@ -325,6 +326,49 @@ def test_kernel_none_is_each_candidates_own_mean():
     estimate = regression_estimate(theta, fitness, loc, scale, history, kernel="none")
     np.testing.assert_array_equal(estimate.r_tilde, fitness.mean(axis=1))
     assert not estimate.v_tilde.any() and estimate.fallback is None
+
+
+def test_pooled_noise_is_the_within_and_the_two_way_residual_variance():
+    rng = np.random.default_rng(3)
+    fitness = rng.normal(size=(7, 3)) * 5.0 + rng.normal(size=(7, 1)) * 40.0 + rng.normal(size=(1, 3)) * 90.0
+    # Without common episodes: the mean of each candidate's unbiased variance (equal K).
+    assert pooled_noise_variance(fitness) == pytest.approx(np.mean(fitness.var(axis=1, ddof=1)), rel=1e-12)
+    # With them: the residual mean square of the additive two-way model, fitted by least squares.
+    n, k = fitness.shape
+    design = np.concatenate([np.kron(np.eye(n), np.ones((k, 1))), np.kron(np.ones((n, 1)), np.eye(k))[:, 1:]], axis=1)
+    _, residual_ss, *_ = np.linalg.lstsq(design, fitness.ravel(), rcond=None)
+    assert pooled_noise_variance(fitness, True) == pytest.approx(residual_ss[0] / ((n - 1) * (k - 1)), rel=1e-10)
+    # The episodes' shared difficulty (90) is removed, the noise (5) is what is left.
+    big = rng.normal(size=(400, 4)) * 5.0 + rng.normal(size=(1, 4)) * 90.0
+    assert pooled_noise_variance(big, True) == pytest.approx(25.0, rel=0.1)
+    assert pooled_noise_variance(big) > 1000.0
+
+
+@pytest.mark.parametrize("common", [False, True])
+def test_kernel_independent_is_each_candidates_own_mean_with_the_pooled_noise(common):
+    theta, fitness, loc, scale, history = _estimate_case()
+    estimate = regression_estimate(theta, fitness, loc, scale, history, kernel="independent", common_episodes=common)
+    np.testing.assert_array_equal(estimate.r_tilde, fitness.mean(axis=1))
+    np.testing.assert_allclose(estimate.v_tilde, pooled_noise_variance(fitness, common) / fitness.shape[1])
+    assert estimate.fallback is None and estimate.diagnostics["noise_std"] > 0
+    moved = regression_estimate(theta, 3e4 + 40.0 * fitness, loc, scale, None, kernel="independent", common_episodes=common)
+    np.testing.assert_allclose(moved.v_tilde, 1600.0 * estimate.v_tilde, rtol=1e-9)
+    one = regression_estimate(theta, fitness[:, :1], loc, scale, None, kernel="independent")
+    assert one.fallback == "no_replicates" and not one.v_tilde.any()
+
+
+def test_kernel_independent_in_training():
+    model = VBPPE(
+        "MlpPolicy",
+        make_vec_pendulum(8),
+        **dict(SMALL, n_eval_episodes=2, common_random_numbers=True),
+        reward_model="regression",
+        reward_history=0,
+        reward_model_kwargs=dict(kernel="independent"),
+    ).learn(3 * 2 * ITER)
+    record = model.last_iteration
+    assert record.reward_fallback is None
+    np.testing.assert_allclose(record.v_tilde, pooled_noise_variance(record.returns, True) / 2)
 
 
 def test_the_regression_data_cannot_change_size_at_load(tmp_path):

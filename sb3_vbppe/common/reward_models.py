@@ -36,10 +36,12 @@ from sb3_vbppe.common.ring import IterationRing
 #: The reward models of ``VBPPE(reward_model=...)``.
 REWARD_MODELS = ("replicates", "regression")
 #: The regression's kernels: ``"rbf"`` (squared exponential in the whitened coordinates), ``"linear"`` (Bayesian
-#: linear regression on them), or ``"none"``: no regression, each candidate's own mean fitness with ``v_tilde = 0``
-#: (the limit of a regression that smooths nothing, for ablations).
-KERNELS = ("rbf", "linear", "none")
-Kernel = Literal["rbf", "linear", "none"]
+#: linear regression on them), ``"independent"``: no smoothing across candidates, each candidate's own mean fitness
+#: with ``v_tilde`` its variance under one noise level pooled over all candidates (:func:`pooled_noise_variance`; needs
+#: ``K >= 2``), or ``"none"``: each candidate's own mean fitness with ``v_tilde = 0`` (the limit of a regression that
+#: smooths nothing, for ablations).
+KERNELS = ("rbf", "linear", "independent", "none")
+Kernel = Literal["rbf", "linear", "independent", "none"]
 #: ``reward_history`` of ``reward_model="regression"`` when not given: this iteration and the last 4.
 DEFAULT_REWARD_HISTORY = 4
 #: Fewer points than this: no fit (the fallback).
@@ -217,6 +219,27 @@ class RewardHistory(IterationRing):
         return self.rows("theta", slots).numpy(), self.rows("fitness", slots).numpy()
 
 
+def pooled_noise_variance(fitness: np.ndarray, common_episodes: bool = False) -> float:
+    """
+    One noise variance of a single episode's fitness, pooled over all candidates (homoscedastic noise).
+
+    Without common random numbers it is the within-candidate variance, ``sum (R_jk - Rbar_j)**2 / (J (K - 1))``; with
+    them (episode ``k`` of every candidate starts from the same state) the part of the spread that all candidates share
+    (episode ``k``'s own difficulty) does not affect their comparison, and it is the residual of the two-way model
+    ``R_jk = a_j + b_k + e_jk``: ``sum (R_jk - Rbar_j - Rbar_k + Rbar)**2 / ((J - 1)(K - 1))``.
+
+    :param fitness: ``(J, K)`` with ``K >= 2`` (and ``J >= 2`` with ``common_episodes``)
+    :param common_episodes: whether episode ``k`` of every candidate shares its initial state
+    """
+    fitness = np.asarray(fitness, dtype=np.float64)
+    n_candidates, replicates = fitness.shape
+    residual = fitness - fitness.mean(axis=1, keepdims=True)
+    if common_episodes:
+        residual = residual - residual.mean(axis=0, keepdims=True)
+        return float(np.sum(residual**2)) / ((n_candidates - 1) * (replicates - 1))
+    return float(np.sum(residual**2)) / (n_candidates * (replicates - 1))
+
+
 def _fallback(name: str, mean_fitness: np.ndarray, n_points: int) -> RewardEstimate:
     """The named fallback: each candidate's sample mean, ``v_tilde = 0``."""
     return RewardEstimate(mean_fitness.copy(), np.zeros_like(mean_fitness), name, {"n_points": float(n_points)})
@@ -229,6 +252,7 @@ def regression_estimate(
     scale: np.ndarray,
     history: tuple[np.ndarray, np.ndarray] | None = None,
     kernel: Kernel = "rbf",
+    common_episodes: bool = False,
 ) -> RewardEstimate:
     """
     ``(r_tilde, v_tilde)`` of this iteration's candidates by the Bayesian reward regression (see the module docstring).
@@ -238,7 +262,9 @@ def regression_estimate(
     :param loc: location of the distribution they were drawn from ``(D,)``
     :param scale: its scale ``(D,)``
     :param history: earlier iterations' candidates ``(n, D)`` and mean fitness ``(n,)`` (``None``: none)
-    :param kernel: ``"rbf"`` or ``"linear"``
+    :param kernel: one of :data:`KERNELS`
+    :param common_episodes: episode ``k`` of every candidate shares its initial state (common random numbers; used by
+        ``"independent"``'s noise estimate)
     """
     fitness = np.asarray(fitness, dtype=np.float64)
     mean_fitness = fitness.mean(axis=1)
@@ -248,6 +274,18 @@ def regression_estimate(
     n_points = y.shape[0]
     if kernel == "none":
         return RewardEstimate(mean_fitness.copy(), np.zeros_like(mean_fitness), None, {"n_points": float(n_current)})
+    if kernel == "independent":
+        if replicates < 2 or (common_episodes and n_current < 2):
+            return _fallback("no_replicates", mean_fitness, n_current)
+        noise = pooled_noise_variance(fitness, common_episodes)
+        if not math.isfinite(noise):
+            return _fallback("non_finite", mean_fitness, n_current)
+        return RewardEstimate(
+            mean_fitness.copy(),
+            np.full_like(mean_fitness, noise / replicates),
+            None,
+            {"n_points": float(n_current), "noise_std": math.sqrt(noise)},
+        )
     if n_points < MIN_POINTS:
         return _fallback("too_few_points", mean_fitness, n_points)
     shift, spread = float(y.mean()), float(y.std())

@@ -67,8 +67,10 @@ class VBPPE(ParameterExplorationAlgorithm):
         parameters over this iteration and the last ``reward_history`` ones; works at ``K = 1``)
     :param reward_history: ``N`` >= 0, the earlier iterations the regression also fits on (default
         :data:`~sb3_vbppe.common.reward_models.DEFAULT_REWARD_HISTORY`); only with ``reward_model="regression"``
-    :param reward_model_kwargs: options of the regression: ``kernel`` (``"rbf"``, default, ``"linear"``, or ``"none"``:
-        each candidate's own mean fitness with ``v_tilde = 0``, the no-smoothing ablation)
+    :param reward_model_kwargs: options of the regression: ``kernel`` (``"rbf"``, default, ``"linear"``,
+        ``"independent"``: each candidate's own mean fitness with ``v_tilde`` from one noise variance pooled over the
+        population, ``K >= 2``, or ``"none"``: each candidate's own mean fitness with ``v_tilde = 0``, the no-smoothing
+        ablation)
     :param init_std: standard deviation of the initial Gaussian (the paper: 1)
     :param ensemble_size: ``M``, parameter vectors averaged when acting (``u*``); 0: act with the mean parameters
     :param reuse_iterations: ``L``: also weight the last ``L`` iterations' samples by importance sampling (paper
@@ -236,6 +238,7 @@ class VBPPE(ParameterExplorationAlgorithm):
             distribution.scale.numpy(),
             None if buffer is None else buffer.data(),
             kernel,
+            common_episodes=self.common_random_numbers,
         )
         if buffer is not None:
             buffer.add(theta=theta, fitness=np.asarray(fitness, dtype=np.float64).mean(axis=1))
