@@ -251,11 +251,11 @@ def test_samplers_corners_construct(algo):
 
 
 def test_vbppe_sampler_regression_corners_construct():
-    """The regression's corners: one episode per candidate, no history or the longest, both kernels, mirrored."""
+    """The regression's corners: one episode per candidate, no history or the longest, every kernel, mirrored."""
     from sb3_vbppe.zoo import samplers
 
     env = make_vec_env("Pendulum-v1", n_envs=2)
-    for end, kernel in [(0, "rbf"), (1, "linear")]:
+    for end, kernel in [(0, "rbf"), (1, "linear"), (1, "independent"), (0, "none")]:
         params = {
             "reward_model": "regression",
             "population_size": samplers.POPULATION_SIZE_RANGE[end] + 1,

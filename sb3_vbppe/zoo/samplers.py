@@ -93,8 +93,9 @@ MIRRORED_SAMPLING = (False, True)
 REWARD_MODELS = ("replicates", "regression")
 #: ``reward_history`` of the regression: this iteration alone up to it and the last 8.
 REWARD_HISTORY_RANGE = (0, 8)
-#: Kernels of the regression.
-REGRESSION_KERNELS = ("rbf", "linear")
+#: Kernels of the regression: all of them, the two that do not smooth across candidates (``"independent"``, ``"none"``)
+#: included, as they did best on Pendulum (``benchmarks/results/reward_model.md``).
+REGRESSION_KERNELS = ("rbf", "linear", "independent", "none")
 #: ``common_random_numbers`` is not searched: in process it needs ``n_envs = J * K``, which the zoo's ``n_envs`` fixes
 #: before the trial samples ``J`` and ``K``; set it in the hyperparameter file where it applies.
 #: The activation of the hidden layers, not searched: tanh, as in the paper and the shipped entries.
