@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from sb3_vbppe import VBPPE
+from sb3_vbppe import EPHERW, VBPPE
 from tests._helpers import SMALL
 
 
@@ -42,3 +42,23 @@ def test_discrete_observations():
     assert model.policy.obs_dim == 16  # one-hot, as SB3 preprocesses Discrete observations
     model.learn(1, log_interval=None)
     assert model.predict(np.int64(3))[0].shape == ()
+
+
+
+@pytest.mark.parametrize("algo", [VBPPE, EPHERW])
+def test_supported_action_spaces_and_cpu_default_device(algo, monkeypatch):
+    """The spaces go to SB3's BaseAlgorithm as SB3's algorithms pass them; the policy lives on the CPU by default."""
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+    passed = {}
+    original = BaseAlgorithm.__init__
+
+    def spy(self, *args, **kwargs):
+        passed.update(kwargs)
+        original(self, *args, **kwargs)
+
+    monkeypatch.setattr(BaseAlgorithm, "__init__", spy)
+    model = algo("MlpPolicy", "Pendulum-v1", **SMALL)
+    assert passed["supported_action_spaces"] == (spaces.Box, spaces.Discrete)
+    assert passed["device"] == "cpu"
+    assert model.device.type == "cpu"

@@ -32,6 +32,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common import utils
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback
@@ -43,7 +44,14 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
 from sb3_vbppe.common.distributions import DeferredSample, SearchDistribution
-from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy, check_spaces
+from sb3_vbppe.common.policies import (
+    DEFAULT_ENSEMBLE_SIZE,
+    SUPPORTED_ACTION_SPACES,
+    LinearPolicy,
+    MlpPolicy,
+    ParameterPolicy,
+    check_spaces,
+)
 from sb3_vbppe.common.record import IterationRecord, notify_iteration_end
 from sb3_vbppe.common.reuse import ReuseBuffer, weigh_samples
 from sb3_vbppe.common.reward_models import RewardEstimate
@@ -155,10 +163,14 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     :param tensorboard_log: TensorBoard log folder (``None``: no TensorBoard)
     :param seed: seed of the algorithm's generator (candidates, ensembles, env seeds) and of the global RNGs
     :param verbose: 0 silent, 1 training information, 2 debug
-    :param device: device of the policy (the search distribution and its float64 maths stay on the CPU)
+    :param device: device of the policy's torch network, which only :meth:`predict` and the exported network use
+        (default ``"cpu"``, as sb3-contrib's ARS: the rollouts run in numpy on the CPU and the search distribution's
+        float64 maths stay on the CPU, whatever this says; a small MLP's ``predict`` is fastest on the CPU)
     :param evaluator: who runs the episodes (:mod:`sb3_vbppe.rollout.evaluator`): ``None`` (default) steps the
         model's own VecEnv in this process; e.g. :class:`~sb3_vbppe.distributed.RayEvaluator` runs them on Ray workers
         (the env then only gives the spaces and serves ``predict``/evaluation). Not saved with the model.
+    :param supported_action_spaces: the action spaces the algorithm accepts, passed to SB3's ``BaseAlgorithm`` (as
+        SB3's algorithms pass theirs): ``Box`` with finite bounds and ``Discrete``
     :param _init_setup_model: whether to build the model at construction (SB3 convention)
     """
 
@@ -191,8 +203,9 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         tensorboard_log: str | None = None,
         seed: int | None = None,
         verbose: int = 0,
-        device: th.device | str = "auto",
+        device: th.device | str = "cpu",
         evaluator: Evaluator | None = None,
+        supported_action_spaces: tuple[type[spaces.Space], ...] = SUPPORTED_ACTION_SPACES,
         _init_setup_model: bool = True,
     ) -> None:
         self.population_size = population_size
@@ -231,6 +244,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             device=device,
             support_multi_env=True,
             seed=seed,
+            supported_action_spaces=supported_action_spaces,
         )
         #: which class saved a file (checked by :meth:`load`)
         self._algorithm = type(self).__name__
@@ -558,7 +572,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         cls: type[SelfParameterExplorationAlgorithm],
         path: str | pathlib.Path | io.BufferedIOBase,
         env: GymEnv | None = None,
-        device: th.device | str = "auto",
+        device: th.device | str = "cpu",
         custom_objects: dict[str, Any] | None = None,
         print_system_info: bool = False,
         force_reset: bool = True,

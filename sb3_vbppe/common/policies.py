@@ -41,6 +41,11 @@ DEFAULT_NET_ARCH = (40, 40)
 DEFAULT_ENSEMBLE_SIZE = 32
 
 
+#: The action spaces both algorithms accept (``Box`` must also have finite bounds: :func:`check_spaces`), passed to
+#: SB3's ``BaseAlgorithm`` as ``supported_action_spaces``
+SUPPORTED_ACTION_SPACES: tuple[type[spaces.Space], ...] = (spaces.Box, spaces.Discrete)
+
+
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
     """
     Reject spaces the parameter-space algorithms do not support, with a clear error (at construction).
@@ -52,7 +57,7 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) ->
     if isinstance(action_space, spaces.Box):
         if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
             raise ValueError(f"Box action spaces must have finite bounds (outputs are squashed to them), got {action_space}")
-    elif not isinstance(action_space, spaces.Discrete):
+    elif not isinstance(action_space, SUPPORTED_ACTION_SPACES):
         raise ValueError(f"action space must be gymnasium.spaces.Box or Discrete, got {action_space}")
     if isinstance(observation_space, (spaces.Dict, spaces.Tuple)):
         raise ValueError(f"Dict and Tuple observation spaces are not supported by MlpPolicy, got {observation_space}")

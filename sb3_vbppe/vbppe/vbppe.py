@@ -9,6 +9,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from torch import nn
@@ -87,7 +88,8 @@ class VBPPE(ParameterExplorationAlgorithm):
     :param tensorboard_log: TensorBoard log folder
     :param seed: seed for the algorithm's generator and the global RNGs
     :param verbose: 0 silent, 1 training information, 2 debug
-    :param device: device of the policy
+    :param device: device of the policy's torch network, used by ``predict`` only (default ``"cpu"``: the rollouts
+        run in numpy on the CPU; see :class:`~sb3_vbppe.common.base.ParameterExplorationAlgorithm`)
     :param evaluator: who runs the episodes: ``None`` (default) the in-process engine on ``env``;
         :class:`~sb3_vbppe.distributed.RayEvaluator` for Ray workers (not saved; ``load(path, evaluator=...)``)
     :param _init_setup_model: whether to build the model at construction
@@ -123,7 +125,7 @@ class VBPPE(ParameterExplorationAlgorithm):
         tensorboard_log: str | None = None,
         seed: int | None = None,
         verbose: int = 0,
-        device: th.device | str = "auto",
+        device: th.device | str = "cpu",
         evaluator: Evaluator | None = None,
         _init_setup_model: bool = True,
     ) -> None:
@@ -154,6 +156,7 @@ class VBPPE(ParameterExplorationAlgorithm):
             verbose=verbose,
             device=device,
             evaluator=evaluator,
+            supported_action_spaces=(spaces.Box, spaces.Discrete),
             _init_setup_model=_init_setup_model,
         )
 
