@@ -44,7 +44,6 @@ def test_discrete_observations():
     assert model.predict(np.int64(3))[0].shape == ()
 
 
-
 @pytest.mark.parametrize("algo", [VBPPE, EPHERW])
 def test_supported_action_spaces_and_cpu_default_device(algo, monkeypatch):
     """The spaces go to SB3's BaseAlgorithm as SB3's algorithms pass them; the policy lives on the CPU by default."""

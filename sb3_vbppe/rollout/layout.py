@@ -1,6 +1,6 @@
 """
-Which parameter row each env slot's observation meets in the batched forward (:class:`~sb3_vbppe.rollout.batched.
-BatchedNetwork`): the two layouts of the engine, one per way of seeding episodes.
+Which parameter row each env slot's observation meets in the batched forward
+(:class:`~sb3_vbppe.rollout.batched.BatchedNetwork`): the two layouts of the engine, one per way of seeding episodes.
 
 float32 matrix products round differently for different shapes, so a layout fixes a run's arithmetic:
 
