@@ -10,7 +10,7 @@ ESS bound 13, alpha = 1 - 1/D, the reference prior, initial N(0, 1). Episodes ru
 
 With the default ``--threads 1`` a seed's run is the same, bit for bit, as that seed's VBPPE run of
 ``benchmarks/paper.py`` on the same machine (another processor rounds float32 differently and gives another run of
-the seed: only the statistics over seeds compare across machines, README "Reproducibility"). At the end it
+the seed: only the statistics over seeds compare across machines, docs/guide/reproducibility.md). At the end it
 evaluates, on 100 fresh episodes each, the ensemble policy u* (the paper's evaluation, section II.A) and the
 mean-parameter policy, and saves the model.
 """

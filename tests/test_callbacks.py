@@ -186,16 +186,16 @@ def test_record_is_saved_and_loaded(tmp_path):
     assert loaded.last_iteration.solution.beta == model.last_iteration.solution.beta
 
 
-def test_the_readme_iteration_callback_example(capsys):
-    """The README's PrintEss example, as printed there: it prints each iteration and stops at a population mean of -200."""
+def test_the_documented_iteration_callback_example(capsys):
+    """The PrintEss class of ``examples/iteration_callback.py`` (the quick start shows it): it prints each iteration and
+    stops at a population mean of -200."""
     import re
-    import textwrap
 
-    readme = (__import__("pathlib").Path(__file__).resolve().parents[1] / "README.md").read_text()
-    example = re.search(r"```python\n( *from sb3_vbppe import IterationCallback\n.+?)```", readme, re.S)
+    source = (__import__("pathlib").Path(__file__).resolve().parents[1] / "examples" / "iteration_callback.py").read_text()
+    example = re.search(r"^(class PrintEss\(IterationCallback\):\n.+?)\n\n\n", source, re.S | re.M)
     assert example is not None
     namespace: dict = {}
-    exec(textwrap.dedent(example.group(1)), namespace)
+    exec("from sb3_vbppe import IterationCallback\n" + example.group(1), namespace)
     callback = namespace["PrintEss"]()
     model = VBPPE("MlpPolicy", make_vec_pendulum(16), **SMALL).learn(3 * ITER, callback=callback, log_interval=None)
     lines = capsys.readouterr().out.splitlines()

@@ -7,7 +7,7 @@ evaluation, TensorBoard, checkpoints, exact resumption) fed per worker batch. On
 import os
 import sys
 
-os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # loopback only (see the README)
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # loopback only (see docs/guide/ray.md)
 
 import gymnasium as gym
 import numpy as np

@@ -73,3 +73,12 @@ def _run_example(path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) ->
     ParameterExplorationAlgorithm.learn = namespace["_learn"]  # undo the exec's patch; monkeypatch applies it
     monkeypatch.setattr(ParameterExplorationAlgorithm, "learn", capped)
     runpy.run_path(str(path), run_name="__main__")
+
+
+def test_readme_example_is_the_quickstart():
+    """The README's Python example is ``examples/quickstart.py`` (its docstring aside), so it is tested too."""
+    import re
+
+    (block,) = re.findall(r"```python\n(.+?)```", (ROOT / "README.md").read_text(), flags=re.DOTALL)
+    quickstart = (ROOT / "examples" / "quickstart.py").read_text()
+    assert block.strip() == quickstart.split('"""', 2)[2].strip()

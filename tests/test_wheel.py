@@ -1,14 +1,16 @@
 """The built wheel works as a user gets it: installed (not editable) into a fresh venv, used from outside the checkout.
 
-The wheel is built from the checkout without build isolation (no network: the build backend, setuptools, is the test
-environment's own), then installed with ``--no-deps`` into a fresh venv in a temporary folder. The dependencies
-(torch, SB3, gymnasium, rl_zoo3, ...) are not installed again: a ``.pth`` file in the fresh venv lists the test
+The wheel is built from a copy of the checkout's package files without build isolation (no network: the build
+backend, setuptools, is the test environment's own; pip falls back to an isolated build if it is older than 77), then
+installed with ``--no-deps`` into a fresh venv in a temporary folder. The dependencies (torch, SB3, gymnasium,
+rl_zoo3, ...) are not installed again: a ``.pth`` file in the fresh venv lists the test
 environment's site-packages folders. A folder added by a ``.pth`` line is not a site folder, so the ``.pth`` files in
 it (among them an editable install's hook, ``pip install -e .``) are not executed, and the checkout stays invisible:
 the test checks that ``sb3_vbppe`` is imported from the fresh venv. Everything runs with the temporary folder as the
 working directory and without ``PYTHONPATH``. About 20-30 s on 2 cores (the zoo run is most of it).
 """
 
+import importlib.metadata
 import importlib.util
 import os
 import shutil
@@ -62,15 +64,20 @@ def _clean_env() -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    if importlib.util.find_spec("setuptools") is None:
-        pytest.skip("needs setuptools (the build backend) in the test environment")
+    # Without network when the test environment has the build backend (the `tests` extra asks for setuptools>=77);
+    # otherwise pip builds in an isolated environment, which downloads it
+    try:
+        isolation = int(importlib.metadata.version("setuptools").split(".")[0]) < 77
+    except importlib.metadata.PackageNotFoundError:
+        isolation = True
     # A copy of what the build needs, so that no build/ or *.egg-info folder of the checkout leaks into the wheel
     source = tmp_path_factory.mktemp("source")
     for name in ("pyproject.toml", "README.md", "LICENSE"):
         shutil.copy2(ROOT / name, source / name)
     shutil.copytree(ROOT / "sb3_vbppe", source / "sb3_vbppe", ignore=shutil.ignore_patterns("__pycache__"))
     out = tmp_path_factory.mktemp("dist")
-    command = [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(out), str(source)]
+    command = [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out), str(source)]
+    command += [] if isolation else ["--no-build-isolation"]
     result = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=out, env=_clean_env())
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     (path,) = out.glob("sb3_vbppe-*.whl")
