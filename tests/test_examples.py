@@ -41,7 +41,12 @@ def test_examples_exist():
     assert {path.name for path in EXAMPLES} >= {"quickstart.py", "vbppe_pendulum.py", "ephe_rw_pendulum.py"}
 
 
-@pytest.mark.parametrize("path", EXAMPLES, ids=[path.name for path in EXAMPLES])
+@pytest.mark.parametrize(
+    "path",
+    # The Ray example starts a Ray instance: slow-marked (CI's `python -m pytest` runs it; -m "not slow" skips it)
+    [pytest.param(path, marks=[pytest.mark.slow] if path.name in SUBPROCESS else []) for path in EXAMPLES],
+    ids=[path.name for path in EXAMPLES],
+)
 def test_example_runs(path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     need = NEEDS.get(path.name)
     if need and importlib.util.find_spec(need) is None:
@@ -58,6 +63,7 @@ def test_example_runs(path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatc
 def _run_example(path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     if path.name in SUBPROCESS:
         env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+        env["OMP_NUM_THREADS"] = "1"  # one torch thread in the learner and the workers, as in process
         # A private local Ray instance (not a cluster that happens to run on this machine), which the example uses
         ray = "import ray\nray.init(address='local', num_cpus=2, include_dashboard=False, log_to_driver=False)\n"
         code = CAP + ray + f"import runpy\nrunpy.run_path({str(path)!r}, run_name='__main__')\n"

@@ -27,6 +27,8 @@ import pytest
 import sb3_vbppe
 
 ROOT = Path(__file__).resolve().parents[1]
+# Subprocesses, a build and a fresh venv: slow-marked (CI's `python -m pytest` runs slow tests; -m "not slow" skips them)
+pytestmark = pytest.mark.slow
 
 CHECK = """
 import importlib.resources, pathlib, sys
@@ -59,6 +61,7 @@ def _clean_env() -> dict[str, str]:
     """This process's environment without what would make the checkout importable."""
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
     env["MPLBACKEND"] = "Agg"
+    env["OMP_NUM_THREADS"] = "1"  # one torch thread: small forwards are fastest so, and 2 cores are shared
     return env
 
 
