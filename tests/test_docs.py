@@ -1,0 +1,39 @@
+"""The documentation's promises that need no Sphinx run (CI builds it with ``-W --keep-going -n``, `.ci/run`)."""
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = sorted((ROOT / "docs").rglob("*.md"))
+
+
+def test_cited_results_files_exist():
+    """Every ``benchmarks/results/...`` file that a page or the README names (as a number's source) is in the repository."""
+    missing = []
+    for page in [*PAGES, ROOT / "README.md"]:
+        for cited in re.findall(r"benchmarks/results/[\w./-]+", page.read_text()):
+            cited = cited.rstrip(".,)")
+            if not (ROOT / cited).exists():
+                missing.append(f"{page.relative_to(ROOT)}: {cited}")
+    assert not missing, "\n".join(missing)
+
+
+def test_included_and_literal_files_exist():
+    """The ``{include}`` and ``{literalinclude}`` targets (results pages, examples) resolve from their page."""
+    missing = []
+    for page in PAGES:
+        for target in re.findall(r"```\{(?:literal)?include\} (\S+)", page.read_text()):
+            if not (page.parent / target).resolve().is_file():
+                missing.append(f"{page.relative_to(ROOT)}: {target}")
+    assert not missing, "\n".join(missing)
+
+
+def test_every_example_is_shown_in_the_docs():
+    shown = {Path(t).name for page in PAGES for t in re.findall(r"```\{literalinclude\} (\S+)", page.read_text())}
+    assert {path.name for path in (ROOT / "examples").glob("*.py")} <= shown
+
+
+def test_ci_builds_the_docs_with_warnings_as_errors():
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert re.search(r"^\.venv/bin/python -m sphinx -W --keep-going -n -b html docs \S+$", ci, flags=re.MULTILINE)
+    assert "twine check --strict dist/*" in ci
