@@ -109,5 +109,14 @@ def _resolve_package_names(app, env, node, contnode):  # type: ignore[no-untyped
     return contnode
 
 
+def _skip_foreign(app, what, name, obj, skip, options):  # type: ignore[no-untyped-def]
+    """Skip members imported from other libraries (e.g. SB3's ``maybe_make_env`` in ``sb3_vbppe.common.base``)."""
+    module = getattr(obj, "__module__", None)
+    if what == "module" and isinstance(module, str) and not module.startswith("sb3_vbppe"):
+        return True
+    return None
+
+
 def setup(app):  # type: ignore[no-untyped-def]
     app.connect("missing-reference", _resolve_package_names)
+    app.connect("autodoc-skip-member", _skip_foreign)
