@@ -37,3 +37,21 @@ def test_ci_builds_the_docs_with_warnings_as_errors():
     ci = (ROOT / ".ci" / "run").read_text()
     assert re.search(r"^\.venv/bin/python -m sphinx -W --keep-going -n -b html docs \S+$", ci, flags=re.MULTILINE)
     assert "twine check --strict dist/*" in ci
+
+
+#: Tiny budgets for the Python blocks written inline in the pages (text substituted before they run)
+INLINE_BUDGETS = {"docs/algorithm.md": {"(20000, J, 1)": "(50, J, 1)"}}
+
+
+def test_inline_python_blocks_run(capsys):
+    """The pages' own Python blocks (the examples are files, shown by literalinclude) run, on tiny budgets."""
+    ran = 0
+    for page in PAGES:
+        name = page.relative_to(ROOT).as_posix()
+        for block in re.findall(r"```python\n(.+?)```", page.read_text(), flags=re.DOTALL):
+            for old, new in INLINE_BUDGETS.get(name, {}).items():
+                assert old in block, (name, old)
+                block = block.replace(old, new)
+            exec(compile(block, name, "exec"), {"__name__": "__main__"})
+            ran += 1
+    assert ran >= 1
