@@ -9,7 +9,8 @@ KL bound 0.5, ESS bound 13, alpha = 1 - 1/D, the reference prior, the ``"results
 
 It isolates the update from any environment: it shows (i) that with a fitness that carries no signal the update
 narrows every coordinate at a steady rate (the collapse of K = 1 runs), and (ii) whether mirrored pairs bias the
-update (``benchmarks/results/reward_model.md`` reports both).
+update, and (iii) what a known noise variance (``v_tilde`` = the noise's variance, as ``kernel="independent"``
+estimates it) does to (i) (``benchmarks/results/reward_model.md`` reports all three).
 
     python -m benchmarks.update_drift                      # D = 200, 150 iterations, 4 seeds
     python -m benchmarks.update_drift --iterations 15 --seeds 1
@@ -40,8 +41,14 @@ CASES: dict[str, tuple[Fitness, int]] = {
 }
 
 
-def run(mirrored: bool, fitness: Fitness, irrelevant: int, dim: int, iterations: int, seed: int) -> np.ndarray:
-    """Per iteration: mean log-scale of the irrelevant coordinates, coordinate 0's log-scale and its location."""
+def run(
+    mirrored: bool, fitness: Fitness, irrelevant: int, dim: int, iterations: int, seed: int, v_tilde: float = 0.0
+) -> np.ndarray:
+    """
+    Per iteration: mean log-scale of the irrelevant coordinates, coordinate 0's log-scale and its location.
+
+    :param v_tilde: every candidate's ``v_tilde`` (0: the fitness taken as exact)
+    """
     generator = th.Generator().manual_seed(seed)
     rng = np.random.default_rng(seed)
     dist = DiagonalStudentT(math.inf, np.zeros(dim), np.ones(dim), prior=NormalGammaPrior(), eq6_scale="results")
@@ -51,7 +58,7 @@ def run(mirrored: bool, fitness: Fitness, irrelevant: int, dim: int, iterations:
         log_prob = dist.log_prob(theta).numpy()
         samples = theta.numpy()
         solution = solve_temperature(
-            fitness(samples, rng), np.zeros(POPULATION), log_prob, 1.0 - 1.0 / dim, KL_BOUND, ESS_BOUND
+            fitness(samples, rng), np.full(POPULATION, v_tilde), log_prob, 1.0 - 1.0 / dim, KL_BOUND, ESS_BOUND
         )
         dist.update(samples, POPULATION * solution.weights)
         log_scale = np.log(dist.scale.numpy())
@@ -76,6 +83,10 @@ def main() -> None:
             traces = [run(mirrored, fitness, irrelevant, args.dim, args.iterations, s) for s in range(args.seeds)]
             mean = np.mean([t[[third, -1]] for t in traces], axis=0)
             print(f"| {name} | {mirrored} | {mean[0, 0]:+.3f} | {mean[1, 0]:+.3f} | {mean[1, 1]:+.3f} | {mean[1, 2]:+.2f} |")
+    # The noise-only fitness again, with its variance known (v_tilde = 1, as kernel="independent" estimates it).
+    traces = [run(False, CASES["noise"][0], 0, args.dim, args.iterations, s, v_tilde=1.0) for s in range(args.seeds)]
+    mean = np.mean([t[[third, -1]] for t in traces], axis=0)
+    print(f"| noise, v_tilde = 1 | False | {mean[0, 0]:+.3f} | {mean[1, 0]:+.3f} | {mean[1, 1]:+.3f} | {mean[1, 2]:+.2f} |")
 
 
 if __name__ == "__main__":
