@@ -11,7 +11,7 @@ The reward model: each candidate's ``(r_tilde, v_tilde)``, the posterior mean an
   from, ``z = (theta - loc) / scale``, with its hyperparameters by marginal likelihood (type-II maximum likelihood);
   ``r_tilde`` and ``v_tilde`` are the posterior mean and variance of the latent mean fitness ``f(theta_j)`` (not of a
   return), exactly the two moments eqs. (7, 8) give for replicates. Works at ``K = 1``; replicates enter as their
-  mean, whose noise variance is ``sigma_n**2 / K``. ``docs/algorithm.md``, section 12, derives it and gives the
+  mean, whose noise variance is ``sigma_n**2 / K``. ``docs/algorithm.md``, section 11, derives it and gives the
   evidence for the choices.
 
 The regression is invariant to shifting and scaling the fitness: it standardises the fitness before the fit and maps
