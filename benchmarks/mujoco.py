@@ -9,8 +9,12 @@ MuJoCo locomotion: VBPPE and EPHE-RW against sb3-contrib's ARS at equal env-step
   ``-v5`` tasks): LinearPolicy, ``VecNormalize(norm_obs=True, norm_reward=False)`` where the zoo has it, its
   ``n_delta``, ``n_top``, ``learning_rate``, ``delta_std`` and ``alive_bonus_offset``. The zoo has no
   InvertedDoublePendulum entry for ARS: there :data:`ARS_FALLBACK` (its Hopper settings) is used.
-* Budgets (:data:`TASKS`): Swimmer-v5 2e6, InvertedDoublePendulum-v5 1e6, Hopper-v5 and HalfCheetah-v5 3e6 env
-  steps (the zoo's own ARS budgets are 2e6 for Swimmer, 7e6 for Hopper and 1.25e7 for HalfCheetah).
+* Budgets (:data:`TASKS`): Swimmer-v5 2e6, InvertedDoublePendulum-v5 1e6, Hopper-v5, HalfCheetah-v5 and
+  Walker2d-v5 3e6 env steps (the zoo's own ARS budgets are 2e6 for Swimmer, 7e6 for Hopper, 1.25e7 for HalfCheetah
+  and 7.5e7 for Walker2d).
+* VBPPE variants (:data:`VARIANTS`, issue 23): the packaged entry of each task with fewer episodes per candidate and
+  the reward model's options, e.g. ``--algos vbppe_k1``; ``results/mujoco_issue23.md`` is their study.
+  ``--first-seed 100 --budget 1000000`` runs tuning seeds on a shorter budget (keep them in their own ``--output``).
 * Every ``budget / EVAL_POINTS`` steps (at the first iteration end after it) the current policy is evaluated on
   ``EVAL_EPISODES`` fresh episodes (seeds disjoint from training) with deterministic actions: VBPPE and EPHE-RW with
   the ensemble u* and with the mean-parameter policy, ARS with its policy (under the training ``VecNormalize``

@@ -101,21 +101,19 @@ def test_committed_paper_curves_give_their_tables(folder):
 
 
 def test_mujoco_benchmark_smoke(tmp_path):
-    """Every algorithm on every task for a few thousand steps, the rliable report and its figures."""
+    """Every algorithm and a VBPPE variant for a few thousand steps, the rliable report and its figures, the resume."""
     pytest.importorskip("mujoco")
     pytest.importorskip("rliable")
     pytest.importorskip("sb3_contrib")
     pytest.importorskip("rl_zoo3")
-    out = run(
-        "benchmarks.mujoco", "--smoke", "--workers", "1", "--tasks", "Swimmer-v5", "Hopper-v5", "--output", str(tmp_path)
-    )
-    assert "Aggregate over Swimmer-v5, Hopper-v5" in out
-    for algo in ("vbppe", "ephe_rw", "ars"):
+    args = ["benchmarks.mujoco", "--smoke", "--workers", "1", "--tasks", "Hopper-v5", "--output", str(tmp_path)]
+    out = run(*args, "--algos", "vbppe", "ephe_rw", "ars", "vbppe_k2i")
+    assert "Aggregate over Hopper-v5" in out
+    for algo in ("vbppe", "ephe_rw", "ars", "vbppe_k2i"):
         assert (tmp_path / "runs" / f"{algo}_Hopper-v5_seed0.csv").exists()
+        assert f"| Hopper-v5 | 3e+06 | {algo} | 1 |" in out
     assert (tmp_path / "performance_profile.png").exists() and (tmp_path / "sample_efficiency.png").exists()
-    assert "0 runs to do" in run(
-        "benchmarks.mujoco", "--smoke", "--workers", "1", "--tasks", "Swimmer-v5", "Hopper-v5", "--output", str(tmp_path)
-    )
+    assert "0 runs to do" in run(*args)
 
 
 def test_sample_efficiency_smoke(tmp_path):
