@@ -470,7 +470,7 @@ def figures(runs: dict, scores: dict[str, np.ndarray], random: dict[str, float],
     for ax, task in zip(axes[0], tasks, strict=True):
         grid = np.linspace(0, TASKS[task], EVAL_POINTS + 1)
         for algo in ALGOS:
-            seeds = runs.get((algo, task), [])
+            seeds = [d for d in runs.get((algo, task), []) if len(d["timesteps"]) > 1]  # recorded finals: no curve
             if not seeds:
                 continue
             curves = np.array([np.interp(grid, d["timesteps"], d["eval_return"]) for d in seeds])  # (seeds, points)
