@@ -1,13 +1,27 @@
-"""Fewer episodes per candidate: J = 26, K = 13, the most robust setting of the sample-efficiency sweep."""
+"""Fewer episodes per candidate: the settings of the sample-efficiency pages (benchmarks/results/)."""
 
 from sb3_vbppe import VBPPE
 from sb3_vbppe.envs import make_vec_pendulum
 
+# Replicates only (the paper's reward posterior), J = 26, K = 13: the most robust setting of sample_efficiency.md
 model = VBPPE("MlpPolicy", make_vec_pendulum(26 * 13, seed=0), n_eval_episodes=13, seed=0)
 model.learn(total_timesteps=27_040_000)
 
-# Faster at a few million steps, less robust (benchmarks/results/reward_model.md): one episode per candidate, each
-# scored by its own return, with common random numbers (every candidate starts from the same initial state)
+# Two episodes per candidate, each candidate scored by its own mean return, with common random numbers (episode k of
+# every candidate starts from the same initial state): the best setting over 6e6 steps in reward_model.md
+steady = VBPPE(
+    "MlpPolicy",
+    make_vec_pendulum(26 * 2, seed=0),  # common random numbers in process: one env per episode of an iteration
+    n_eval_episodes=2,
+    reward_model="regression",
+    reward_history=0,
+    reward_model_kwargs=dict(kernel="none"),
+    common_random_numbers=True,
+    seed=0,
+)
+steady.learn(total_timesteps=6_000_000)
+
+# One episode per candidate: the fastest at 2e6 steps, but it narrows on noise and gives ground on longer runs
 fast = VBPPE(
     "MlpPolicy",
     make_vec_pendulum(26, seed=0),
