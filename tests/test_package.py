@@ -81,7 +81,7 @@ def test_readme_links_the_reading_of_the_paper_and_its_sections_exist():
     unresolved = []
     for name, text in _tracked_text_files().items():
         flat = " ".join(text.split())
-        for first, second in re.findall(r'docs/algorithm\.md[^"]{0,40}?"([^"]+)"(?: and "([^"]+)")?', flat):
+        for first, second in re.findall(r'docs/algorithm\.md[^"]{0,40}?"(\w[^"]*)"(?: and "(\w[^"]*)")?', flat):
             unresolved += [f"{name}: {title!r}" for title in (first, second) if title and title not in titles]
         unresolved += [f"{name}: §{n}" for n in re.findall(r"docs/algorithm\.md §(\d+(?:\.\d+)?)", flat) if n not in numbers]
     assert not unresolved, "sections of docs/algorithm.md that do not exist:\n" + "\n".join(unresolved)
