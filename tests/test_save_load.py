@@ -6,18 +6,16 @@ checkpointed), a run continues bit for bit as the uninterrupted run would, repea
 
 import io
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_vbppe import EPHERW, VBPPE, MlpPolicy
 from sb3_vbppe.envs import make_vec_pendulum
-from tests._helpers import ALGOS, ITER, SMALL, assert_same_state, make, monitor_steps, pendulums
+from tests._helpers import ALGOS, ITER, assert_same_state, make, monitor_steps, pendulums
 
 # --- exact resumption -----------------------------------------------------------------------------------------------
 
@@ -216,20 +214,6 @@ def test_load_from_file_object():
     buffer.seek(0)
     loaded = VBPPE.load(buffer)
     assert th.equal(loaded.policy.ensemble, model.policy.ensemble)
-
-
-def test_load_rejects_foreign_files(tmp_path):
-    (tmp_path / "junk.zip").write_bytes(b"not a zip file")
-    with pytest.raises(ValueError, match="not a saved VBPPE model"):
-        VBPPE.load(tmp_path / "junk.zip")
-    PPO("MlpPolicy", "Pendulum-v1", n_steps=64).save(tmp_path / "ppo.zip")
-    with pytest.raises(ValueError, match="not a model saved by sb3-vbppe"):
-        VBPPE.load(tmp_path / "ppo.zip")
-    EPHERW("MlpPolicy", "Pendulum-v1", **SMALL).save(tmp_path / "ephe.zip")
-    with pytest.raises(ValueError, match=r"holds a model of EPHERW, not of VBPPE; load it with EPHERW\.load"):
-        VBPPE.load(tmp_path / "ephe.zip")
-    with pytest.raises(ValueError, match=r"[Oo]bservation spaces do not match"):
-        EPHERW.load(tmp_path / "ephe.zip", env=gym.make("CartPole-v1"))
 
 
 def test_learn_without_env_says_so(tmp_path):

@@ -28,6 +28,7 @@ import time
 import warnings
 from abc import abstractmethod
 from collections import deque
+from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -36,13 +37,21 @@ from stable_baselines3.common import utils
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
+from sb3_vbppe.common.atomic import atomic_write
 from sb3_vbppe.common.distributions import DeferredSample, SearchDistribution
+from sb3_vbppe.common.model_file import (
+    VERSION,
+    ModelFileError,
+    check_model_file,
+    describe,
+    resolve_load_path,
+    resolve_save_path,
+)
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy, check_spaces
 from sb3_vbppe.common.record import IterationRecord, notify_iteration_end
 from sb3_vbppe.common.reuse import ReuseBuffer, weigh_samples
@@ -553,6 +562,30 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         side.set_state(self.rng.generator.get_state())
         self._draw_acting_ensemble(th.Generator().manual_seed(int(th.randint(0, 2**62, (1,), generator=side))))
 
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """
+        Save the model to a zip file (``BaseAlgorithm.save``; ``.zip`` is appended to a name without a suffix),
+        atomically: the file is written beside its final name, flushed to disk and renamed into place
+        (:func:`~sb3_vbppe.common.atomic.atomic_write`), so a save interrupted at any moment (an error, Ctrl-C, a
+        kill) leaves the previous file at ``path`` whole. A file object is written to directly.
+
+        :param path: the file (or a binary file object)
+        :param exclude: attributes not to save, besides the default ones
+        :param include: attributes to save that are excluded by default
+        :raises IsADirectoryError: if ``path`` is an existing folder
+        """
+        self._sb3_vbppe_version = VERSION
+        if isinstance(path, io.BufferedIOBase):
+            super().save(path, exclude, include)
+            return
+        with atomic_write(resolve_save_path(path)) as file:
+            super().save(file, exclude, include)  # type: ignore[arg-type]
+
     @classmethod
     def load(  # type: ignore[override]
         cls: type[SelfParameterExplorationAlgorithm],
@@ -569,31 +602,39 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         hyperparameters (validated as at construction); ``ensemble_size=M`` redraws the acting ensemble with ``M``
         members (:meth:`set_ensemble_size`); ``evaluator=`` attaches an evaluator (:meth:`set_evaluator`).
 
-        :raises ValueError: if the file is not a saved model of this class (another algorithm's, or not a model at all)
+        The whole file is read and checked first (:func:`~sb3_vbppe.common.model_file.check_model_file`). Loading
+        unpickles parts of the file (the spaces, the policy class, the prior, the iteration record), which can run
+        arbitrary code: only load files you trust.
+
+        :raises FileNotFoundError: if there is no file at ``path`` (nor at ``path + ".zip"`` for a name without a
+            suffix)
+        :raises ~sb3_vbppe.common.model_file.ModelFileError: (a ``ValueError``) if the file is empty, truncated,
+            damaged, not a model of this class, or saved by a newer sb3-vbppe; the message names the file and the
+            problem
         """
-        try:
-            data, _, _ = load_from_zip_file(path, load_data=True, custom_objects=custom_objects, device="cpu")
-        except ValueError as error:
-            raise ValueError(f"{path!s} is not a saved {cls.__name__} model: {error}") from error
-        saved = data.get("_algorithm") if data else None
-        if saved != cls.__name__:
-            what = f"holds a model of {saved}" if saved else "is not a model saved by sb3-vbppe"
-            hint = f"; load it with {saved}.load" if saved else ""
-            raise ValueError(f"{path!s} {what}, not of {cls.__name__}{hint}")
+        name = describe(path)
         if isinstance(path, io.BufferedIOBase):
-            path.seek(0)
+            raw = path.read()
+        else:
+            found = resolve_load_path(path)
+            name = describe(found)
+            raw = found.read_bytes()
+        data = check_model_file(raw, name, cls.__name__, VERSION, custom_objects)
         ensemble_size = kwargs.pop("ensemble_size", None)
         evaluator = kwargs.pop("evaluator", None)
-        for name, default in cls._fixed_at_load.items():
-            saved = data.get(name, default) if data else default
-            if name in kwargs and kwargs[name] != saved:
+        for key, default in cls._fixed_at_load.items():
+            saved = data.get(key, default)
+            if key in kwargs and kwargs[key] != saved:
                 raise ValueError(
-                    f"{name} cannot change at load time (saved: {saved!r}, asked: {kwargs[name]!r}): the data it keeps "
+                    f"{key} cannot change at load time (saved: {saved!r}, asked: {kwargs[key]!r}): the data it keeps "
                     "is part of the saved search state"
                 )
-        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
-        for name in _LEGACY_ATTRIBUTES:
-            model.__dict__.pop(name, None)
+        try:
+            model = super().load(io.BytesIO(raw), env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        except (KeyError, AttributeError, RuntimeError, AssertionError) as error:  # checked above: rarely reached
+            raise ModelFileError(name, f"cannot be restored as a {cls.__name__} ({type(error).__name__}: {error})") from error
+        for legacy in _LEGACY_ATTRIBUTES:
+            model.__dict__.pop(legacy, None)
         if ensemble_size is not None and ensemble_size != model.ensemble_size:
             model.set_ensemble_size(ensemble_size)
         model.set_evaluator(evaluator)
