@@ -291,3 +291,22 @@ def test_save_load_with_evaluator_and_exact_resume(tmp_path, two_workers):
 def test_ray_run_is_as_recorded(name):
     skip_unless_recording_machine()
     assert_matches_recording(name, run_ray_case(name))
+
+
+# --- a killed learner on Ray (in process: tests/test_killed_learner.py) ---------------------------------------------
+
+
+@pytest.mark.slow  # 3 subprocesses, each starting 2 Ray workers: about 1 min on 2 idle cores, minutes on busy ones
+def test_a_learner_on_ray_killed_twice_resumes_bit_for_bit(tmp_path, two_workers):
+    """Training subprocesses on this module's Ray (2 workers each) are SIGKILLed, resumed, and lose nothing."""
+    import random
+
+    from benchmarks.chaos import NO_STEP_LIMIT, StopAfter, kill_and_resume, same_state
+
+    address = ray.get_runtime_context().gcs_address
+    report = kill_and_resume(tmp_path, kills=2, iterations=4, ray_address=address, max_delay=0.3, rng=random.Random(2))
+    assert len(report["kills"]) == 2 and report["children"] == 3
+    resumed = VBPPE.load(tmp_path / "final.zip")
+    straight = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **SMALL)  # the children's layout and model
+    straight.learn(NO_STEP_LIMIT, callback=StopAfter(4), log_interval=None)
+    assert same_state(straight, resumed) == [] and resumed.n_iterations == 4
