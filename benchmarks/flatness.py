@@ -136,7 +136,8 @@ def main() -> None:
         first = rows[args.compare_at]
         change = 100.0 * (last["rss_mib"] - first["rss_mib"]) / first["rss_mib"]
         print(
-            f"RSS at iteration {args.compare_at}: {first['rss_mib']:.1f} MiB; at {last['iteration']}: {last['rss_mib']:.1f} MiB "
+            f"RSS at iteration {args.compare_at}: {first['rss_mib']:.1f} MiB; "
+            f"at {last['iteration']}: {last['rss_mib']:.1f} MiB "
             f"({change:+.2f}%, target within 5%); live objects {first['objects']} -> {last['objects']}"
         )
 
