@@ -35,6 +35,7 @@ import os
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # loopback only, before Ray is imported
 
 import argparse
+import faulthandler
 import hashlib
 import json
 import platform
@@ -342,8 +343,9 @@ def plasma_used_mib() -> float | None:
 class Hashes(IterationCallback):
     """Record each iteration's :func:`state_hash` and wall time."""
 
-    def __init__(self, stop_at: float | None = None, iterations: int | None = None) -> None:
+    def __init__(self, stop_at: float | None = None, iterations: int | None = None, label: str = "") -> None:
         super().__init__()
+        self.label = label
         self.hashes: list[str] = []
         self.seconds: list[float] = []
         self.stop_at, self.iterations = stop_at, iterations
@@ -354,6 +356,8 @@ class Hashes(IterationCallback):
         self.seconds.append(now - self.last)
         self.last = now
         self.hashes.append(state_hash(self.model))  # type: ignore[arg-type]
+        if len(self.hashes) % 200 == 0:
+            print(f"{self.label}: iteration {len(self.hashes)}, {time.strftime('%H:%M:%S')}", flush=True)
         if self.iterations is not None and len(self.hashes) >= self.iterations:
             return False
         return self.stop_at is None or time.time() < self.stop_at
@@ -369,6 +373,10 @@ class Chaos(threading.Thread):
         self.events: list[dict[str, Any]] = []
         self.halt = threading.Event()
 
+    def log(self, what: str, **extra: Any) -> None:
+        self.events.append(dict(t=time.time(), what=what, **extra))
+        print(f"chaos: {what} {extra or ''} at {time.strftime('%H:%M:%S')}", flush=True)
+
     def run(self) -> None:
         import ray
 
@@ -380,7 +388,7 @@ class Chaos(threading.Thread):
                 if self.halt.is_set():
                     break
                 self.cluster.remove_node(self.node, allow_graceful=False)
-                self.events.append(dict(t=time.time(), what="remove_node"))
+                self.log("remove_node")
                 self.node = None
                 continue
             if self.halt.wait(wait) or time.time() > self.end:
@@ -390,17 +398,17 @@ class Chaos(threading.Thread):
                 if n % 2:
                     worker = self.rng.choice(self.evaluator.workers)
                     ray.kill(worker, no_restart=False)
-                    self.events.append(dict(t=time.time(), what="ray.kill"))
+                    self.log("ray.kill")
                 else:
                     pids = worker_pids()
                     if not pids:
-                        self.events.append(dict(t=time.time(), what="no worker process found"))
+                        self.log("no worker process found")
                         continue
                     pid = self.rng.choice(pids)
                     os.kill(pid, signal.SIGKILL)
-                    self.events.append(dict(t=time.time(), what="os.kill", pid=pid))
+                    self.log("os.kill", pid=pid)
             except Exception as error:  # a worker mid-restart: say so, go on
-                self.events.append(dict(t=time.time(), what=f"kill failed: {error!r}"))
+                self.log(f"kill failed: {error!r}")
 
 
 def soak_model(evaluator: Any, seed: int) -> VBPPE:
@@ -439,7 +447,7 @@ def run_soak(args: argparse.Namespace) -> None:
     model = soak_model(evaluator, args.seed)
     start = time.time()
     end = start + 60.0 * args.minutes
-    hashes = Hashes(stop_at=end)
+    hashes = Hashes(stop_at=end, label="soak")
     at_start = dict(rss_mib=round(rss_mib(), 1), object_store_mib=round(object_store_mib(), 2), plasma_mib=plasma_used_mib())
     chaos = Chaos(evaluator, cluster, second, start + (end - start) / 2, end, random.Random(args.seed))
     chaos.start()
@@ -453,7 +461,12 @@ def run_soak(args: argparse.Namespace) -> None:
     wall = time.time() - start
     at_end = dict(rss_mib=round(rss_mib(), 1), object_store_mib=round(object_store_mib(), 2), plasma_mib=plasma_used_mib())
     alive = len(evaluator._alive)
+    try:
+        nodes_at_end = len(set(ray.get([w.node_id.remote() for w in evaluator.workers], timeout=120)))
+    except Exception:  # reported as unknown
+        nodes_at_end = -1
     model.save(args.output / "soak_final.zip")
+    print(f"soak: {model.n_iterations} iterations in {wall:.0f} s; shutting the cluster down", flush=True)
     evaluator.close()
     ray.shutdown()
     cluster.shutdown()
@@ -463,7 +476,7 @@ def run_soak(args: argparse.Namespace) -> None:
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
     with RayEvaluator("Pendulum-v1", **SOAK_LAYOUT) as calm:
         reference = soak_model(calm, args.seed)
-        reference_hashes = Hashes(iterations=model.n_iterations)
+        reference_hashes = Hashes(iterations=model.n_iterations, label="undisturbed")
         reference_start = time.time()
         if model.n_iterations:
             reference.learn(NO_STEP_LIMIT, callback=reference_hashes, log_interval=None)
@@ -473,7 +486,9 @@ def run_soak(args: argparse.Namespace) -> None:
         (i + 1 for i, (a, b) in enumerate(zip(hashes.hashes, reference_hashes.hashes, strict=False)) if a != b), None
     )
     differ = same_state(model, reference)
-    median = statistics.median(reference_hashes.seconds) if reference_hashes.seconds else 0.0
+    # Time lost to faults: each soak iteration's time beyond the soak's own median iteration (most iterations see no
+    # fault; the undisturbed run's median is reported beside it, but ran later, under other load on a shared machine).
+    median = statistics.median(hashes.seconds) if hashes.seconds else 0.0
     lost = sum(max(0.0, s - median) for s in hashes.seconds)
     kinds = [e["what"] for e in chaos.events]
     summary = dict(
@@ -488,10 +503,15 @@ def run_soak(args: argparse.Namespace) -> None:
         node_removed=kinds.count("remove_node"),
         other_events=[k for k in kinds if k not in ("ray.kill", "os.kill", "remove_node")],
         workers_alive_at_end=alive,
+        worker_nodes_at_start=len(set(nodes)),
+        worker_nodes_at_end=nodes_at_end,
         soak_wall_s=round(wall, 1),
         reference_wall_s=round(reference_wall, 1),
-        reference_median_iteration_s=round(median, 4),
-        soak_median_iteration_s=round(statistics.median(hashes.seconds), 4) if hashes.seconds else None,
+        reference_median_iteration_s=round(statistics.median(reference_hashes.seconds), 4)
+        if reference_hashes.seconds
+        else None,
+        soak_median_iteration_s=round(median, 4),
+        iterations_over_1s=sum(s > 1.0 for s in hashes.seconds),
         slowest_iteration_s=round(max(hashes.seconds), 2) if hashes.seconds else None,
         wall_lost_to_faults_s=round(lost, 1),
         at_start=at_start,
@@ -530,6 +550,7 @@ def main() -> None:
     kid.add_argument("--seed", type=int, default=0)
     kid.add_argument("--ray-address", default=None)
     args = parser.parse_args()
+    faulthandler.register(signal.SIGUSR1)  # kill -USR1 <pid> prints every thread's stack
     if args.mode == "child":
         child(args.folder, args.iterations, args.config, args.seed, args.ray_address)
     elif args.mode == "learner":
