@@ -15,7 +15,8 @@ bit for bit (search distribution, generator, policy buffers, iteration count)::
 :class:`~sb3_vbppe.distributed.RayEvaluator` with a worker on each node, and VBPPE training for ``--minutes``. A
 chaos thread kills a random worker every 10-30 s, alternating ``ray.kill`` (restartable) and SIGKILL of the worker's
 process, and removes the non-head node once, halfway. Every iteration's search state is hashed; afterwards an
-undisturbed run of the same seed (the same evaluator layout on a fresh local Ray) runs as many iterations and must
+undisturbed run of the same seed (the workers' own code in this process, without Ray: per-job seeds make it the Ray run
+for any layout) runs as many iterations and must
 give the same hashes, iteration by iteration, and the same final distribution, bit for bit::
 
     python -m benchmarks.chaos soak --minutes 3     # a check
@@ -50,12 +51,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
 from sb3_vbppe import VBPPE, IterationCallback
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.envs import make_vec_pendulum
+from sb3_vbppe.rollout import Evaluator, PopulationRequest, PopulationResult, RolloutSink
 
 ROOT = Path(__file__).resolve().parents[1]
 #: ``learn``'s budget when the iteration count decides (:class:`StopAfter`).
@@ -303,8 +306,11 @@ def rss_mib(pid: int | str = "self") -> float:
         return int(file.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def worker_pids() -> list[int]:
-    """PIDs of this machine's Ray ``RolloutWorker`` actor processes (their process title is ``ray::RolloutWorker...``)."""
+def worker_pids(parents: set[int] | None = None) -> list[int]:
+    """
+    PIDs of this machine's Ray ``RolloutWorker`` actor processes (their process title is ``ray::RolloutWorker...``);
+    with ``parents``, only those started by these processes (the raylets of one cluster).
+    """
     pids = []
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
@@ -312,11 +318,61 @@ def worker_pids() -> list[int]:
         try:
             with open(f"/proc/{entry}/cmdline", "rb") as file:
                 command = file.read().split(b"\0")[0]
-        except OSError:
+            if not command.startswith(b"ray::RolloutWorker"):
+                continue
+            if parents is not None:
+                with open(f"/proc/{entry}/status") as file:
+                    ppid = int(next(line for line in file if line.startswith("PPid:")).split()[1])
+                if ppid not in parents:
+                    continue
+        except (OSError, StopIteration, ValueError):
             continue
-        if command.startswith(b"ray::RolloutWorker"):
-            pids.append(int(entry))
+        pids.append(int(entry))
     return sorted(pids)
+
+
+def raylet_pids(cluster: Any) -> set[int]:
+    """The raylet processes of a ``ray.cluster_utils.Cluster``'s live nodes."""
+    from ray._private import ray_constants
+
+    pids = set()
+    for node in [cluster.head_node, *cluster.worker_nodes]:
+        for info in node.all_processes.get(ray_constants.PROCESS_TYPE_RAYLET, []):
+            pids.add(int(info.process.pid))
+    return pids
+
+
+class LocalWorker(Evaluator):
+    """
+    The undisturbed reference without Ray: one :class:`~sb3_vbppe.distributed.ray_evaluator.RolloutWorker` (the Ray
+    actor's own class) in this process runs all the jobs, seeded per job as on Ray, so its runs are the Ray runs,
+    bit for bit, for any layout of workers (the property RayEvaluator documents and tests/test_distributed.py tests).
+    """
+
+    def __init__(self, env: str, envs_per_worker: int, vectorized: bool) -> None:
+        from sb3_vbppe.distributed.ray_evaluator import RolloutWorker
+
+        self.worker = RolloutWorker(env, envs_per_worker, vectorized)
+
+    def evaluate(self, request: PopulationRequest, sink: RolloutSink) -> PopulationResult | None:
+        policy = request.policy
+        n_episodes = request.n_episodes
+        jobs = np.arange(request.n_jobs)
+        table = np.asarray(request.candidates, dtype=np.float32)
+        result = self.worker.run(
+            type(policy), policy._get_constructor_parameters(), table, jobs, n_episodes, request.job_seeds()
+        )
+        dones = np.ones(len(result.infos), dtype=bool)
+        keep_going = sink.on_steps(result.n_steps, {"dones": dones, "infos": result.infos, "n_steps": result.n_steps})
+        sink.on_episodes(result.infos, dones)
+        if not keep_going:
+            return None
+        returns = np.zeros((request.n_candidates, n_episodes))
+        lengths = np.zeros((request.n_candidates, n_episodes), dtype=np.int64)
+        candidate, episode = np.divmod(result.jobs, n_episodes)
+        returns[candidate, episode] = result.returns
+        lengths[candidate, episode] = result.lengths
+        return PopulationResult(returns=returns, lengths=lengths)
 
 
 def object_store_mib() -> float:
@@ -400,7 +456,7 @@ class Chaos(threading.Thread):
                     ray.kill(worker, no_restart=False)
                     self.log("ray.kill")
                 else:
-                    pids = worker_pids()
+                    pids = worker_pids(raylet_pids(self.cluster))
                     if not pids:
                         self.log("no worker process found")
                         continue
@@ -472,16 +528,13 @@ def run_soak(args: argparse.Namespace) -> None:
     cluster.shutdown()
     print(f"soak: {model.n_iterations} iterations in {wall:.0f} s, {len(chaos.events)} events, error={error}", flush=True)
 
-    # The undisturbed run of the same seed: the same layout on a fresh local Ray, as many iterations.
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
-    with RayEvaluator("Pendulum-v1", **SOAK_LAYOUT) as calm:
-        reference = soak_model(calm, args.seed)
-        reference_hashes = Hashes(iterations=model.n_iterations, label="undisturbed")
-        reference_start = time.time()
-        if model.n_iterations:
-            reference.learn(NO_STEP_LIMIT, callback=reference_hashes, log_interval=None)
-        reference_wall = time.time() - reference_start
-    ray.shutdown()
+    # The undisturbed run of the same seed, as many iterations: the workers' code in this process, without Ray.
+    reference = soak_model(LocalWorker("Pendulum-v1", SOAK_LAYOUT["envs_per_worker"], SOAK_LAYOUT["vectorized"]), args.seed)
+    reference_hashes = Hashes(iterations=model.n_iterations, label="undisturbed")
+    reference_start = time.time()
+    if model.n_iterations:
+        reference.learn(NO_STEP_LIMIT, callback=reference_hashes, log_interval=None)
+    reference_wall = time.time() - reference_start
     first_difference = next(
         (i + 1 for i, (a, b) in enumerate(zip(hashes.hashes, reference_hashes.hashes, strict=False)) if a != b), None
     )
