@@ -26,6 +26,7 @@ It reports iterations, kills and restarts survived, the node loss, the learner's
 the start and the end, and the wall time lost to faults (the iterations' time beyond the undisturbed run's median).
 Set ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` is done here before Ray starts. Linux only (``/proc``).
 
+``report <folder>`` prints the markdown tables of the summaries in a results folder (``benchmarks/results/chaos``).
 ``child`` is the training subprocess of ``learner`` (not for direct use).
 """
 
@@ -581,6 +582,76 @@ def run_soak(args: argparse.Namespace) -> None:
         raise SystemExit("the soak lost something: see the summary")
 
 
+def report(folder: Path) -> str:
+    """Markdown tables of the summaries in ``folder``: ``learner_*.json``, ``soak_*.json``, ``flatness_*.csv``."""
+    import csv
+
+    lines: list[str] = []
+    learners = [json.loads(p.read_text()) for p in sorted(folder.glob("learner_*.json"))]
+    if learners:
+        lines += [
+            "| run | config | iterations | kills | children | bit for bit | wall, killed (s) | wall, uninterrupted (s) "
+            "| steps, killed | steps, uninterrupted | torn saves left |",
+            "|---|---|---:|---:|---:|---|---:|---:|---:|---:|---:|",
+        ]
+        for r in learners:
+            lines.append(
+                f"| {r['mode']} | {r['config']} | {r['iterations']} | {r['kills']} | {r['children']} | "
+                f"{'yes' if r['bit_for_bit'] else 'NO: ' + ', '.join(r['differ'])} | {r['killed_seconds']} | "
+                f"{r['uninterrupted_seconds']} | {r['killed_num_timesteps']:,} | {r['uninterrupted_num_timesteps']:,} | "
+                f"{r['torn_saves_left']} |"
+            )
+        lines.append("")
+    for path in sorted(folder.glob("soak_*.json")):
+        r = json.loads(path.read_text())
+        rows = [
+            ("minutes (flag)", r["minutes"]),
+            ("machine, date", r["machine"]),
+            ("iterations", r["iterations"]),
+            ("environment steps", f"{r['num_timesteps']:,}"),
+            ("`ray.kill` of a worker survived", r["ray_kills"]),
+            ("SIGKILL of a worker process survived", r["os_kills"]),
+            ("node removed (survived)", r["node_removed"]),
+            ("other chaos events", ", ".join(r["other_events"]) or "none"),
+            ("error", r["error"] or "none"),
+            ("workers alive at the end", r["workers_alive_at_end"]),
+            ("nodes with workers, start / end", f"{r['worker_nodes_at_start']} / {r['worker_nodes_at_end']}"),
+            ("iterations compared with the undisturbed run (hash of each)", r["hashes_compared"]),
+            ("first differing iteration", r["first_differing_iteration"] or "none"),
+            ("final distribution bit for bit", "yes" if r["final_bit_for_bit"] else "NO: " + ", ".join(r["differ"])),
+            ("soak wall time (s)", r["soak_wall_s"]),
+            ("median iteration, soak (s)", r["soak_median_iteration_s"]),
+            ("median iteration, undisturbed in-process reference (s)", r["reference_median_iteration_s"]),
+            ("iterations over 1 s", r["iterations_over_1s"]),
+            ("slowest iteration (s)", r["slowest_iteration_s"]),
+            ("wall time lost to faults (s): sum of iteration time beyond the soak's median", r["wall_lost_to_faults_s"]),
+            ("learner RSS, start / end (MiB)", f"{r['at_start']['rss_mib']} / {r['at_end']['rss_mib']}"),
+            (
+                "object store in use, start / end (MiB)",
+                f"{r['at_start']['object_store_mib']} / {r['at_end']['object_store_mib']} "
+                f"(plasma: {r['at_start']['plasma_mib']} / {r['at_end']['plasma_mib']})",
+            ),
+        ]
+        lines += [f"`{path.name}`:", "", "| measure | value |", "|---|---|"]
+        lines += [f"| {name} | {value} |" for name, value in rows]
+        lines.append("")
+    for path in sorted(folder.glob("flatness_*.csv")):
+        with open(path) as file:
+            table = list(csv.DictReader(file))
+        by_iteration = {int(row["iteration"]): row for row in table}
+        last = max(by_iteration)
+        show = [i for i in (1, 1000, 2500, 5000, 7500, last) if i in by_iteration]
+        keys = ["rss_mib", "objects", "ep_info_buffer", "logger_values", "reuse_buffer_elements", "policy_elements", "seconds"]
+        lines += [f"`{path.name}`:", "", "| iteration | " + " | ".join(keys) + " |", "|---:|" + "---:|" * len(keys)]
+        lines += [f"| {i} | " + " | ".join(by_iteration[i][k] for k in keys) + " |" for i in show]
+        if 1000 in by_iteration and last > 1000:
+            a, b = float(by_iteration[1000]["rss_mib"]), float(by_iteration[last]["rss_mib"])
+            lines.append("")
+            lines.append(f"RSS change from iteration 1000 to {last}: {100 * (b - a) / a:+.2f}% (target: within 5%)")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="mode", required=True)
@@ -596,6 +667,8 @@ def main() -> None:
     soak.add_argument("--minutes", type=float, default=30.0)
     soak.add_argument("--seed", type=int, default=0)
     soak.add_argument("--output", type=Path, default=Path("runs/chaos"))
+    tables = sub.add_parser("report", help="print the markdown tables of a results folder's summaries")
+    tables.add_argument("folder", type=Path)
     kid = sub.add_parser("child", help="the training subprocess of `learner`")
     kid.add_argument("--folder", type=Path, required=True)
     kid.add_argument("--iterations", type=int, required=True)
@@ -608,6 +681,8 @@ def main() -> None:
         child(args.folder, args.iterations, args.config, args.seed, args.ray_address)
     elif args.mode == "learner":
         run_learner(args)
+    elif args.mode == "report":
+        print(report(args.folder))
     else:
         run_soak(args)
 
