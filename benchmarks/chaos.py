@@ -9,18 +9,19 @@ iterations are done. Then an uninterrupted subprocess trains the same seed, and 
 bit for bit (search distribution, generator, policy buffers, iteration count)::
 
     python -m benchmarks.chaos learner --kills 20 --iterations 100 --config paper              # in process
-    python -m benchmarks.chaos learner --kills 20 --iterations 60 --config paper --ray          # on Ray workers
+    python -m benchmarks.chaos learner --kills 20 --iterations 30 --config small --ray          # on Ray workers
 
 **The chaos soak** (``soak``): ``ray.cluster_utils.Cluster`` with two nodes on this machine (loopback only), a
 :class:`~sb3_vbppe.distributed.RayEvaluator` with a worker on each node, and VBPPE training for ``--minutes``. A
 chaos thread kills a random worker every 10-30 s, alternating ``ray.kill`` (restartable) and SIGKILL of the worker's
-process, and removes the non-head node once, halfway. Every iteration's search state is hashed; afterwards an
-undisturbed run of the same seed (the workers' own code in this process, without Ray: per-job seeds make it the Ray run
-for any layout) runs as many iterations and must
-give the same hashes, iteration by iteration, and the same final distribution, bit for bit::
+process, and removes the non-head node once, halfway. Every iteration's search state is hashed (SHA-256 of the search
+distribution's and the generator's tensors). Beside it, in its own process, runs the undisturbed run of the same seed:
+the workers' own code without Ray (:class:`LocalWorker`; per-job seeds make it the Ray run for any layout), paced so
+that it never runs ahead of the soak and stops at the soak's last iteration. Its hashes must equal the soak's,
+iteration by iteration, the last one included (the final distribution, bit for bit)::
 
     python -m benchmarks.chaos soak --minutes 3     # a check
-    python -m benchmarks.chaos soak --minutes 30 --output benchmarks/results/chaos_soak
+    python -m benchmarks.chaos soak --minutes 30 --output runs/chaos
 
 It reports iterations, kills and restarts survived, the node loss, the learner's RSS and Ray's object-store use at
 the start and the end, and the wall time lost to faults (the iterations' time beyond the undisturbed run's median).
@@ -400,9 +401,12 @@ def plasma_used_mib() -> float | None:
 class Hashes(IterationCallback):
     """Record each iteration's :func:`state_hash` and wall time."""
 
-    def __init__(self, stop_at: float | None = None, iterations: int | None = None, label: str = "") -> None:
+    def __init__(
+        self, stop_at: float | None = None, iterations: int | None = None, label: str = "", file: Path | None = None
+    ) -> None:
         super().__init__()
         self.label = label
+        self.file = None if file is None else open(file, "w")  # noqa: SIM115 - one line per iteration, closed by close()
         self.hashes: list[str] = []
         self.seconds: list[float] = []
         self.stop_at, self.iterations = stop_at, iterations
@@ -413,11 +417,69 @@ class Hashes(IterationCallback):
         self.seconds.append(now - self.last)
         self.last = now
         self.hashes.append(state_hash(self.model))  # type: ignore[arg-type]
+        if self.file is not None:
+            self.file.write(self.hashes[-1] + "\n")
+            self.file.flush()
         if len(self.hashes) % 200 == 0:
             print(f"{self.label}: iteration {len(self.hashes)}, {time.strftime('%H:%M:%S')}", flush=True)
         if self.iterations is not None and len(self.hashes) >= self.iterations:
             return False
         return self.stop_at is None or time.time() < self.stop_at
+
+    def close(self) -> None:
+        if self.file is not None:
+            self.file.close()
+
+
+#: Bytes per line of a hash file (64 hex digits and a newline).
+HASH_LINE = 65
+
+
+class Paced(Hashes):
+    """
+    The undisturbed reference's callback, in its own process beside the soak: never more iterations than the soak
+    has done (its hash file's lines), and stop at the soak's final count (its ``done`` file).
+    """
+
+    def __init__(self, soak_hashes: Path, done: Path, file: Path, limit_s: float) -> None:
+        super().__init__(label="undisturbed", file=file)
+        self.soak_hashes, self.done, self.deadline = soak_hashes, done, time.time() + limit_s
+        self.waited = 0.0
+
+    def _on_iteration_end(self) -> bool:
+        super()._on_iteration_end()
+        n = len(self.hashes)
+        while time.time() < self.deadline:
+            if self.done.exists():
+                return n < int(self.done.read_text())
+            if self.soak_hashes.exists() and self.soak_hashes.stat().st_size // HASH_LINE > n:
+                return True
+            time.sleep(0.05)
+            self.waited += 0.05
+        return False
+
+
+def run_reference(args: argparse.Namespace) -> None:
+    """``reference``: the soak's undisturbed run, paced by the soak (see :class:`Paced`)."""
+    th.set_num_threads(1)
+    layout = SOAK_LAYOUT
+    model = soak_model(LocalWorker("Pendulum-v1", int(layout["envs_per_worker"]), bool(layout["vectorized"])), args.seed)
+    paced = Paced(
+        args.folder / "soak_hashes.txt", args.folder / "soak_done", args.folder / "reference_hashes.txt", args.limit_s
+    )
+    start = time.time()
+    model.learn(NO_STEP_LIMIT, callback=paced, log_interval=None)
+    paced.close()
+    (args.folder / "reference_summary.json").write_text(
+        json.dumps(
+            dict(
+                iterations=model.n_iterations,
+                wall_s=round(time.time() - start, 1),
+                waited_s=round(paced.waited, 1),
+                median_iteration_s=round(statistics.median(paced.seconds), 4) if paced.seconds else None,
+            )
+        )
+    )
 
 
 class Chaos(threading.Thread):
@@ -502,9 +564,24 @@ def run_soak(args: argparse.Namespace) -> None:
     nodes = ray.get([w.node_id.remote() for w in evaluator.workers])
     print(f"workers on {len(set(nodes))} nodes", flush=True)
     model = soak_model(evaluator, args.seed)
+    for stale in ("soak_hashes.txt", "soak_done", "reference_hashes.txt", "reference_summary.json"):
+        (args.output / stale).unlink(missing_ok=True)
+    # The undisturbed run of the same seed, beside the soak in its own process (paced by the soak's progress, so it
+    # ends with it): the workers' code without Ray.
+    reference_log = open(args.output / "reference.log", "w")  # noqa: SIM115 - closed after the reference ends
+    reference = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "benchmarks.chaos", "reference", "--folder", str(args.output)),
+            *("--seed", str(args.seed), "--limit-s", str(60.0 * args.minutes * 3 + 600)),
+        ],
+        cwd=ROOT,
+        env=child_env(),
+        stdout=reference_log,
+        stderr=reference_log,
+    )
     start = time.time()
     end = start + 60.0 * args.minutes
-    hashes = Hashes(stop_at=end, label="soak")
+    hashes = Hashes(stop_at=end, label="soak", file=args.output / "soak_hashes.txt")
     at_start = dict(rss_mib=round(rss_mib(), 1), object_store_mib=round(object_store_mib(), 2), plasma_mib=plasma_used_mib())
     chaos = Chaos(evaluator, cluster, second, start + (end - start) / 2, end, random.Random(args.seed))
     chaos.start()
@@ -529,17 +606,18 @@ def run_soak(args: argparse.Namespace) -> None:
     cluster.shutdown()
     print(f"soak: {model.n_iterations} iterations in {wall:.0f} s, {len(chaos.events)} events, error={error}", flush=True)
 
-    # The undisturbed run of the same seed, as many iterations: the workers' code in this process, without Ray.
-    reference = soak_model(LocalWorker("Pendulum-v1", SOAK_LAYOUT["envs_per_worker"], SOAK_LAYOUT["vectorized"]), args.seed)
-    reference_hashes = Hashes(iterations=model.n_iterations, label="undisturbed")
-    reference_start = time.time()
-    if model.n_iterations:
-        reference.learn(NO_STEP_LIMIT, callback=reference_hashes, log_interval=None)
-    reference_wall = time.time() - reference_start
+    hashes.close()
+    (args.output / "soak_done").write_text(str(model.n_iterations))
+    reference.wait(timeout=60.0 * args.minutes * 3 + 900)
+    reference_log.close()
+    reference_hashes = [line.strip() for line in (args.output / "reference_hashes.txt").read_text().splitlines()]
+    reference_summary = json.loads((args.output / "reference_summary.json").read_text())
     first_difference = next(
-        (i + 1 for i, (a, b) in enumerate(zip(hashes.hashes, reference_hashes.hashes, strict=False)) if a != b), None
+        (i + 1 for i, (a, b) in enumerate(zip(hashes.hashes, reference_hashes, strict=False)) if a != b), None
     )
-    differ = same_state(model, reference)
+    final_same = (
+        len(reference_hashes) == model.n_iterations and bool(hashes.hashes) and reference_hashes[-1] == hashes.hashes[-1]
+    )
     # Time lost to faults: each soak iteration's time beyond the soak's own median iteration (most iterations see no
     # fault; the undisturbed run's median is reported beside it, but ran later, under other load on a shared machine).
     median = statistics.median(hashes.seconds) if hashes.seconds else 0.0
@@ -560,25 +638,24 @@ def run_soak(args: argparse.Namespace) -> None:
         worker_nodes_at_start=len(set(nodes)),
         worker_nodes_at_end=nodes_at_end,
         soak_wall_s=round(wall, 1),
-        reference_wall_s=round(reference_wall, 1),
-        reference_median_iteration_s=round(statistics.median(reference_hashes.seconds), 4)
-        if reference_hashes.seconds
-        else None,
+        reference_iterations=reference_summary["iterations"],
+        reference_wall_s=reference_summary["wall_s"],
+        reference_waited_for_the_soak_s=reference_summary["waited_s"],
+        reference_median_iteration_s=reference_summary["median_iteration_s"],
         soak_median_iteration_s=round(median, 4),
         iterations_over_1s=sum(s > 1.0 for s in hashes.seconds),
         slowest_iteration_s=round(max(hashes.seconds), 2) if hashes.seconds else None,
         wall_lost_to_faults_s=round(lost, 1),
         at_start=at_start,
         at_end=at_end,
-        hashes_compared=min(len(hashes.hashes), len(reference_hashes.hashes)),
+        hashes_compared=min(len(hashes.hashes), len(reference_hashes)),
         first_differing_iteration=first_difference,
-        final_bit_for_bit=not differ,
-        differ=differ,
+        final_bit_for_bit=final_same,
         events=[dict(e, t=round(e["t"] - start, 1)) for e in chaos.events],
     )
     (args.output / f"soak_{args.minutes:g}min_seed{args.seed}.json").write_text(json.dumps(summary, indent=1))
     print(json.dumps({k: v for k, v in summary.items() if k != "events"}), flush=True)
-    if differ or first_difference is not None or error is not None:
+    if not final_same or first_difference is not None or error is not None:
         raise SystemExit("the soak lost something: see the summary")
 
 
@@ -621,7 +698,14 @@ def report(folder: Path) -> str:
             ("final distribution bit for bit", "yes" if r["final_bit_for_bit"] else "NO: " + ", ".join(r["differ"])),
             ("soak wall time (s)", r["soak_wall_s"]),
             ("median iteration, soak (s)", r["soak_median_iteration_s"]),
-            ("median iteration, undisturbed in-process reference (s)", r["reference_median_iteration_s"]),
+            (
+                "median time between iterations, undisturbed reference (s, its waits for the soak included)",
+                r["reference_median_iteration_s"],
+            ),
+            (
+                "undisturbed reference: iterations, wall (s), of which waiting for the soak (s)",
+                f"{r.get('reference_iterations')}, {r['reference_wall_s']}, {r.get('reference_waited_for_the_soak_s')}",
+            ),
             ("iterations over 1 s", r["iterations_over_1s"]),
             ("slowest iteration (s)", r["slowest_iteration_s"]),
             ("wall time lost to faults (s): sum of iteration time beyond the soak's median", r["wall_lost_to_faults_s"]),
@@ -667,6 +751,10 @@ def main() -> None:
     soak.add_argument("--minutes", type=float, default=30.0)
     soak.add_argument("--seed", type=int, default=0)
     soak.add_argument("--output", type=Path, default=Path("runs/chaos"))
+    ref = sub.add_parser("reference", help="the soak's undisturbed run (started by `soak`)")
+    ref.add_argument("--folder", type=Path, required=True)
+    ref.add_argument("--seed", type=int, default=0)
+    ref.add_argument("--limit-s", type=float, default=7200.0)
     tables = sub.add_parser("report", help="print the markdown tables of a results folder's summaries")
     tables.add_argument("folder", type=Path)
     kid = sub.add_parser("child", help="the training subprocess of `learner`")
@@ -681,6 +769,8 @@ def main() -> None:
         child(args.folder, args.iterations, args.config, args.seed, args.ray_address)
     elif args.mode == "learner":
         run_learner(args)
+    elif args.mode == "reference":
+        run_reference(args)
     elif args.mode == "report":
         print(report(args.folder))
     else:
