@@ -48,6 +48,7 @@ import signal
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -555,10 +556,18 @@ def run_soak(args: argparse.Namespace) -> None:
     th.set_num_threads(1)
     args.output.mkdir(parents=True, exist_ok=True)
     print(machine(), flush=True)
+    # Ray records the newest cluster in a file that a plain ray.init() elsewhere on this machine would then join; put
+    # back what was there, so that other Ray users of the machine do not land on the soak's cluster.
+    current = Path(tempfile.gettempdir()) / "ray" / "ray_current_cluster"
+    before = current.read_text() if current.exists() else None
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 2, "include_dashboard": False})
     second = cluster.add_node(num_cpus=1)
     cluster.wait_for_nodes()
     ray.init(address=cluster.address, log_to_driver=False, logging_level="ERROR")
+    if before is None:
+        current.unlink(missing_ok=True)
+    else:
+        current.write_text(before)
     layout = dict(SOAK_LAYOUT, max_restarts=100_000, max_task_retries=100_000, timeout=300.0)
     evaluator = RayEvaluator("Pendulum-v1", **layout)
     nodes = ray.get([w.node_id.remote() for w in evaluator.workers])
