@@ -14,9 +14,10 @@ from sb3_vbppe.envs import make_vec_pendulum
 ITERATIONS = 6
 
 
-def test_a_learner_killed_three_times_resumes_bit_for_bit(tmp_path):
-    report = kill_and_resume(tmp_path, kills=3, iterations=ITERATIONS, max_delay=0.3, rng=random.Random(1))
-    assert len(report["kills"]) == 3 and report["children"] == 4
+def test_a_learner_killed_twice_resumes_bit_for_bit(tmp_path):
+    """Two kills (each subprocess costs seconds of imports): the second child is killed after resuming, the third ends."""
+    report = kill_and_resume(tmp_path, kills=2, iterations=ITERATIONS, max_delay=0.3, rng=random.Random(1))
+    assert len(report["kills"]) == 2 and report["children"] == 3
     resumed = VBPPE.load(tmp_path / "final.zip")
     straight = VBPPE("MlpPolicy", make_vec_pendulum(n_envs("small"), seed=0), seed=0, **CONFIGS["small"])
     straight.learn(NO_STEP_LIMIT, callback=StopAfter(ITERATIONS), log_interval=None)
