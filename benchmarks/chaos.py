@@ -734,7 +734,8 @@ def report(folder: Path) -> str:
         by_iteration = {int(row["iteration"]): row for row in table}
         last = max(by_iteration)
         show = [i for i in (1, 1000, 2500, 5000, 7500, last) if i in by_iteration]
-        keys = ["rss_mib", "objects", "ep_info_buffer", "logger_values", "reuse_buffer_elements", "policy_elements", "seconds"]
+        keys = ["rss_mib", "objects", "ep_info_buffer", "logger_values", "reuse_buffer_elements", "obs_statistics_elements"]
+        keys += ["policy_elements", "seconds"]
         lines += [f"`{path.name}`:", "", "| iteration | " + " | ".join(keys) + " |", "|---:|" + "---:|" * len(keys)]
         lines += [f"| {i} | " + " | ".join(by_iteration[i][k] for k in keys) + " |" for i in show]
         if 1000 in by_iteration and last > 1000:
