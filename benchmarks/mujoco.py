@@ -60,42 +60,23 @@ TASKS: dict[str, int] = {
     "HalfCheetah-v5": 3_000_000,
     "Walker2d-v5": 3_000_000,
 }
+
+
+def _unsmoothed(episodes: int, kernel: str) -> tuple[str, dict[str, Any]]:
+    """VBPPE scoring each candidate by its own mean over ``episodes`` (``kernel``: with or without ``v_tilde``), CRN."""
+    options = dict(reward_model="regression", reward_history=0, reward_model_kwargs=dict(kernel=kernel))
+    return "vbppe", dict(n_eval_episodes=episodes, common_random_numbers=True, **options)
+
+
 #: VBPPE settings beyond the packaged entries (issue 23): name -> (algorithm, overrides of its entry on every task).
 #: ``vbppe_k1`` / ``vbppe_k2``: one / two episodes per candidate, each candidate's own mean return with ``v_tilde = 0``
 #: (``kernel="none"``), common random numbers; ``vbppe_k2i``: two episodes per candidate, each candidate's own mean with
 #: the noise variance pooled over the population (``kernel="independent"``), common random numbers
 #: (``results/reward_model.md`` measures all three on Pendulum).
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
-    "vbppe_k1": (
-        "vbppe",
-        dict(
-            n_eval_episodes=1,
-            reward_model="regression",
-            reward_history=0,
-            reward_model_kwargs=dict(kernel="none"),
-            common_random_numbers=True,
-        ),
-    ),
-    "vbppe_k2": (
-        "vbppe",
-        dict(
-            n_eval_episodes=2,
-            reward_model="regression",
-            reward_history=0,
-            reward_model_kwargs=dict(kernel="none"),
-            common_random_numbers=True,
-        ),
-    ),
-    "vbppe_k2i": (
-        "vbppe",
-        dict(
-            n_eval_episodes=2,
-            reward_model="regression",
-            reward_history=0,
-            reward_model_kwargs=dict(kernel="independent"),
-            common_random_numbers=True,
-        ),
-    ),
+    "vbppe_k1": _unsmoothed(1, "none"),
+    "vbppe_k2": _unsmoothed(2, "none"),
+    "vbppe_k2i": _unsmoothed(2, "independent"),
 }
 ALGOS = ("vbppe", "ephe_rw", "ars", *VARIANTS)
 SEEDS = 5
