@@ -357,6 +357,14 @@ def test_kernel_independent_is_each_candidates_own_mean_with_the_pooled_noise(co
     assert one.fallback == "no_replicates" and not one.v_tilde.any()
 
 
+@pytest.mark.parametrize(("kernel", "history"), [("rbf", 4), ("linear", 4), ("independent", 0), ("none", 0)])
+def test_the_default_history_is_kept_only_for_kernels_that_use_it(kernel, history):
+    model = VBPPE(
+        "MlpPolicy", make_vec_pendulum(4), **REGRESSION | dict(reward_history=None, reward_model_kwargs=dict(kernel=kernel))
+    )
+    assert model.reward_history == history and (model.reward_buffer is None) == (history == 0)
+
+
 def test_kernel_independent_in_training():
     model = VBPPE(
         "MlpPolicy",

@@ -67,7 +67,8 @@ class VBPPE(ParameterExplorationAlgorithm):
         returns; ``K >= 4``) or ``"regression"`` (the paper's section V.A: a Bayesian regression of the fitness on the
         parameters over this iteration and the last ``reward_history`` ones; works at ``K = 1``)
     :param reward_history: ``N`` >= 0, the earlier iterations the regression also fits on (default
-        :data:`~sb3_vbppe.common.reward_models.DEFAULT_REWARD_HISTORY`); only with ``reward_model="regression"``
+        :data:`~sb3_vbppe.common.reward_models.DEFAULT_REWARD_HISTORY` for the ``"rbf"`` and ``"linear"`` kernels, 0 for
+        ``"independent"`` and ``"none"``, which use no earlier iterations); only with ``reward_model="regression"``
     :param reward_model_kwargs: options of the regression: ``kernel`` (``"rbf"``, default, ``"linear"``,
         ``"independent"``: each candidate's own mean fitness with ``v_tilde`` from one noise variance pooled over the
         population, ``K >= 2``, or ``"none"``: each candidate's own mean fitness with ``v_tilde = 0``, the no-smoothing
@@ -191,10 +192,12 @@ class VBPPE(ParameterExplorationAlgorithm):
             except ValueError as error:
                 raise ValueError(f'{error}; or reward_model="regression", which works with any K >= 1') from error
             return
-        if self.reward_history is None:
-            self.reward_history = DEFAULT_REWARD_HISTORY
-        check_int("reward_history", self.reward_history, low=0)
         kwargs = dict(self.reward_model_kwargs or {})
+        if self.reward_history is None:
+            # The kernels that do not smooth across candidates ("independent", "none") use no earlier iterations.
+            smooths = kwargs.get("kernel", "rbf") in ("rbf", "linear")
+            self.reward_history = DEFAULT_REWARD_HISTORY if smooths else 0
+        check_int("reward_history", self.reward_history, low=0)
         unknown = set(kwargs) - {"kernel"}
         if unknown:
             raise ValueError(f"reward_model_kwargs has unknown keys {sorted(unknown)}; allowed: ['kernel']")
