@@ -82,6 +82,10 @@ ALGOS = ("vbppe", "ephe_rw", "ars", *VARIANTS)
 SEEDS = 5
 EVAL_EPISODES = 10
 EVAL_POINTS = 20
+#: Bootstrap resamples of every confidence interval (rliable's default); each curve point of the figure gets a quarter.
+BOOTSTRAP_REPS = 2000
+#: ``--smoke``: a few resamples, enough to exercise the report (its intervals mean nothing with one seed anyway).
+SMOKE_REPS = 20
 EVAL_SEED_OFFSET = 3_000_000
 #: What the RL Zoo's benchmark table reports for ARS (one run each, at the zoo's budgets), for the README's comparison
 #: and as the normalising score (see :data:`REFERENCE_SCORES`).
@@ -350,7 +354,8 @@ def load_runs(out: Path) -> dict[tuple[str, str], list[dict[str, np.ndarray]]]:
     return runs
 
 
-def report(out: Path, random_episodes: int = 100) -> str:
+def report(out: Path, random_episodes: int = 100, reps: int = BOOTSTRAP_REPS) -> str:
+    """The results table (and the figures) of the runs in ``out``; ``reps`` bootstrap resamples per interval."""
     from rliable import library as rly
     from rliable import metrics
 
@@ -372,8 +377,8 @@ def report(out: Path, random_episodes: int = 100) -> str:
             final = np.array([[d["eval_return"][-1]] for d in seeds])
             finals[algo][task] = final
             scores = {algo: final}
-            iqm, iqm_ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000)
-            mean, mean_ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_mean(x)]), reps=2000)
+            iqm, iqm_ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps)
+            mean, mean_ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_mean(x)]), reps=reps)
             mean_policy = "-"
             if algo != "ars" and not any(np.isnan(d["eval_mean_policy"][-1]) for d in seeds):
                 mean_policy = f"{np.mean([d['eval_mean_policy'][-1] for d in seeds]):.1f}"
@@ -394,7 +399,7 @@ def report(out: Path, random_episodes: int = 100) -> str:
 
         scores = {algo: normalised(algo) for algo in present}
         aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])  # noqa: E731
-        point, ci = rly.get_interval_estimates(scores, aggregate, reps=2000)
+        point, ci = rly.get_interval_estimates(scores, aggregate, reps=reps)
         references = ", ".join(f"{t} {REFERENCE_SCORES[t]:g}" for t in common)
         lines += [
             "",
@@ -409,12 +414,12 @@ def report(out: Path, random_episodes: int = 100) -> str:
                 f"| {algo} | {point[algo][0]:.3f} [{ci[algo][0, 0]:.3f}, {ci[algo][1, 0]:.3f}] | "
                 f"{point[algo][1]:.3f} [{ci[algo][0, 1]:.3f}, {ci[algo][1, 1]:.3f}] |"
             )
-        figures(runs, scores, random, out)
+        figures(runs, scores, random, out, reps)
     lines += ["", "Random-policy scores (100 episodes): " + ", ".join(f"{t} {s:.1f}" for t, s in random.items())]
     return "\n".join(lines)
 
 
-def performance_profile_figure(scores: dict[str, np.ndarray]) -> Any:
+def performance_profile_figure(scores: dict[str, np.ndarray], reps: int = BOOTSTRAP_REPS) -> Any:
     """rliable's performance profile of the normalised ``scores`` (algorithm -> ``(seeds, tasks)``), with a legend."""
     import matplotlib
 
@@ -424,7 +429,7 @@ def performance_profile_figure(scores: dict[str, np.ndarray]) -> Any:
     from rliable import plot_utils
 
     thresholds = np.linspace(0.0, 1.5, 61)
-    profiles, profile_cis = rly.create_performance_profile(scores, thresholds)
+    profiles, profile_cis = rly.create_performance_profile(scores, thresholds, reps=reps)
     fig, ax = plt.subplots(figsize=(6, 4))
     plot_utils.plot_performance_profiles(
         profiles, thresholds, performance_profile_cis=profile_cis, ax=ax, xlabel=r"normalised score $\tau$"
@@ -434,7 +439,9 @@ def performance_profile_figure(scores: dict[str, np.ndarray]) -> Any:
     return fig
 
 
-def figures(runs: dict, scores: dict[str, np.ndarray], random: dict[str, float], out: Path) -> None:
+def figures(
+    runs: dict, scores: dict[str, np.ndarray], random: dict[str, float], out: Path, reps: int = BOOTSTRAP_REPS
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -442,7 +449,7 @@ def figures(runs: dict, scores: dict[str, np.ndarray], random: dict[str, float],
     from rliable import library as rly
     from rliable import metrics
 
-    fig = performance_profile_figure(scores)
+    fig = performance_profile_figure(scores, reps)
     fig.savefig(out / "performance_profile.png", dpi=100)
     plt.close(fig)
 
@@ -458,7 +465,7 @@ def figures(runs: dict, scores: dict[str, np.ndarray], random: dict[str, float],
             iqm, ci = rly.get_interval_estimates(
                 {algo: curves[:, None, :]},
                 lambda x: np.array([metrics.aggregate_iqm(x[:, :, j]) for j in range(x.shape[-1])]),
-                reps=500,
+                reps=max(reps // 4, 1),  # one interval per curve point: fewer resamples each
             )
             ax.plot(grid, iqm[algo], label=f"{algo} ({len(seeds)} seeds)")
             ax.fill_between(grid, ci[algo][0], ci[algo][1], alpha=0.2)
@@ -514,7 +521,7 @@ def main() -> None:
             if not (out / "runs" / f"{algo}_{task}_seed{seed}.csv").exists()
         ]
         run_all(jobs, run_one, args.workers)
-    text = report(out, 3 if args.smoke else 100)
+    text = report(out, 3, SMOKE_REPS) if args.smoke else report(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(text + "\n")
     if out.resolve() == RESULTS:  # the issue-11 study's page; other folders have their own, hand-written pages

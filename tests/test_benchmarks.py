@@ -1,6 +1,5 @@
 """The benchmark scripts run and write what they promise (tiny budgets)."""
 
-import csv
 import subprocess
 import sys
 from pathlib import Path
@@ -124,20 +123,8 @@ def test_sample_efficiency_smoke(tmp_path):
     assert (tmp_path / "curves.png").exists() and (tmp_path / "table.md").exists()
 
 
-def test_mujoco_benchmark_on_ray_is_the_same_for_any_number_of_workers(tmp_path):
-    """``--ray-workers``: VBPPE's smoke run on 1 and on 2 Ray workers gives the same evaluations; bad flags fail early."""
-    pytest.importorskip("mujoco")
-    pytest.importorskip("rliable")
-    pytest.importorskip("ray")
-    pytest.importorskip("rl_zoo3")
-    columns = {}
-    for n in (1, 2):
-        args = ["benchmarks.mujoco", "--smoke", "--workers", "1", "--algos", "vbppe", "--tasks", "Swimmer-v5"]
-        run(*args, "--ray-workers", str(n), "--output", str(tmp_path / f"ray{n}"))
-        with open(tmp_path / f"ray{n}" / "runs" / "vbppe_Swimmer-v5_seed0.csv") as file:
-            rows = list(csv.DictReader(file))
-        columns[n] = [(r["timesteps"], r["eval_return"], r["eval_mean_policy"]) for r in rows]
-    assert len(columns[1]) == 2 and columns[1] == columns[2]
+def test_mujoco_benchmark_ray_flags_fail_early():
+    """``--ray-workers`` with ``--workers > 1`` and no cluster address: an argparse error naming ``--ray-address``."""
     bad = subprocess.run(
         [sys.executable, "-m", "benchmarks.mujoco", "--workers", "2", "--ray-workers", "2"],
         cwd=ROOT,
@@ -148,16 +135,24 @@ def test_mujoco_benchmark_on_ray_is_the_same_for_any_number_of_workers(tmp_path)
     assert bad.returncode != 0 and "--ray-address" in bad.stderr
 
 
+# The MuJoCo benchmark's runs on 1 and 2 Ray workers: tests/test_distributed.py (its shared Ray instance).
+
+
 def test_scaling_benchmark_smoke(tmp_path):
-    """Both Hopper cases (a tiny pretraining) and both Pendulum cases on 2 Ray workers: the table and the efficiency model."""
+    """
+    The trained-Hopper case (a tiny pretraining) and the large Pendulum case on 2 Ray workers: the table and the
+    efficiency model. (The other two cases are these with other settings; each case costs its Ray workers' start.)
+    """
     pytest.importorskip("ray")
     pytest.importorskip("mujoco")
     out = tmp_path / "scaling.md"
     args = ["benchmarks.scaling", "--repeats", "1", "--hopper-iterations", "1", "--pendulum-iterations", "1"]
+    args += ["--cases", "hopper-trained", "pendulum-large"]
     run(*args, "--hopper-pretrain-steps", "2000", "--pendulum-large-population", "4", "--write", str(out))
     text = out.read_text()
-    for case in ("| hopper |", "| hopper-trained |", "| pendulum |", "| pendulum-large |"):
+    for case in ("| hopper-trained |", "| pendulum-large |"):
         assert text.count(case) == 2, case  # in-process and Ray
+    assert "| hopper |" not in text and "| pendulum |" not in text
     assert "Expected efficiency for `hopper-trained`" in text and "--chunks-per-worker 4" in text
 
 
@@ -228,7 +223,7 @@ def test_performance_profile_legend_names_each_line():
 
     rng = np.random.default_rng(0)
     scores = {name: rng.uniform(low, low + 0.3, size=(5, 3)) for name, low in [("a", 0.0), ("b", 0.5), ("c", 1.0)]}
-    fig = performance_profile_figure(scores)
+    fig = performance_profile_figure(scores, reps=20)
     ax = fig.axes[0]
     legend = ax.get_legend()
     labels = [text.get_text() for text in legend.get_texts()]

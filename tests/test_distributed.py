@@ -33,8 +33,9 @@ ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
 
 @pytest.fixture(scope="module", autouse=True)
 def ray_instance():
-    # Logical CPUs: more actors than cores may exist at once (they mostly wait); 2 real cores here.
-    ray.init(num_cpus=8, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    # Logical CPUs: more actors than cores may exist at once (they mostly wait; the module keeps 7 alive in its shared
+    # evaluators, and tests start up to 3 more); 2 real cores here.
+    ray.init(num_cpus=16, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
     yield
     ray.shutdown()
 
@@ -44,6 +45,19 @@ def two_workers():
     evaluator = RayEvaluator("Pendulum-v1", num_workers=2, envs_per_worker=2)
     yield evaluator
     evaluator.close()
+
+
+@pytest.fixture(scope="module")
+def other_layouts():
+    """Pendulum evaluators of other layouts, shared by the module's determinism tests (each worker costs a start)."""
+    layouts = dict(
+        one=RayEvaluator("Pendulum-v1", num_workers=1),
+        three_chunked=RayEvaluator("Pendulum-v1", num_workers=3, envs_per_worker=1, chunks_per_worker=2),
+        vectorized=RayEvaluator("Pendulum-v1", num_workers=1, envs_per_worker=16, vectorized=True),
+    )
+    yield layouts
+    for evaluator in layouts.values():
+        evaluator.close()
 
 
 # --- the worker side (what needs no Ray is in tests/test_engine.py) ----------------------------------------------
@@ -80,7 +94,7 @@ def test_a_chunk_needs_only_its_own_candidates_rows():
         (dict(num_workers=1, timeout=0.0), "timeout"),
         (dict(num_workers=1, max_restarts=-1), "max_restarts"),
         (dict(num_workers=1, vectorized=True, env="CartPole-v1"), "vectorized"),
-        (dict(num_workers=9), "need 9 Ray CPUs; the cluster has 8"),
+        (dict(num_workers=17), "need 17 Ray CPUs; the cluster has 16"),
     ],
 )
 def test_ray_evaluator_rejects_bad_arguments(kwargs, match):
@@ -103,20 +117,20 @@ def test_spaces_must_match_the_learners(two_workers):
 
 
 @pytest.mark.parametrize("algo", [VBPPE, EPHERW])
-def test_same_run_for_any_layout(algo, two_workers):
+def test_same_run_for_any_layout(algo, two_workers, other_layouts):
     reference = algo("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **SMALL).learn(2 * ITER, log_interval=None)
     assert reference.num_timesteps == 2 * ITER
-    for layout in [dict(num_workers=1), dict(num_workers=3, envs_per_worker=1, chunks_per_worker=2)]:
-        with RayEvaluator("Pendulum-v1", **layout) as evaluator:
-            model = algo("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL).learn(2 * ITER, log_interval=None)
+    for layout in ("one", "three_chunked"):
+        evaluator = other_layouts[layout]
+        model = algo("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL).learn(2 * ITER, log_interval=None)
         assert_same_state(reference, model)
     # The numpy batch of pendulums on the workers runs the same episodes, up to the last bit of the rewards.
-    with RayEvaluator("Pendulum-v1", num_workers=1, envs_per_worker=16, vectorized=True) as evaluator:
-        model = algo("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL).learn(2 * ITER, log_interval=None)
+    evaluator = other_layouts["vectorized"]
+    model = algo("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **SMALL).learn(2 * ITER, log_interval=None)
     np.testing.assert_allclose(model.last_iteration.returns, reference.last_iteration.returns, rtol=1e-9)
 
 
-def test_regression_mirrored_and_common_random_numbers_same_for_any_layout(two_workers):
+def test_regression_mirrored_and_common_random_numbers_same_for_any_layout(two_workers, other_layouts):
     """The reward regression's data, mirrored pairs and shared episode seeds: one run whatever the layout."""
     options = dict(SMALL, n_eval_episodes=2, reward_model="regression", reward_history=2)
     options |= dict(mirrored_sampling=True, common_random_numbers=True)
@@ -125,8 +139,8 @@ def test_regression_mirrored_and_common_random_numbers_same_for_any_layout(two_w
     assert reference.n_iterations == 3 and reference.last_iteration.reward_fallback is None
     returns = reference.last_iteration.returns
     assert len(set(returns[:, 0])) > 1  # the candidates differ, their episodes' initial states do not
-    with RayEvaluator("Pendulum-v1", num_workers=3, chunks_per_worker=2) as evaluator:
-        model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **options).learn(steps, log_interval=None)
+    evaluator = other_layouts["three_chunked"]
+    model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **options).learn(steps, log_interval=None)
     assert_same_state(reference, model)
     for key, value in reference.reward_buffer.state_dict().items():
         assert th.equal(value, model.reward_buffer.state_dict()[key]), key
@@ -284,6 +298,28 @@ def test_save_load_with_evaluator_and_exact_resume(tmp_path, two_workers):
     assert_same_state(straight, resumed, repeated_steps=1600)
 
 
+@pytest.mark.parametrize("task", ["Hopper-v5"])  # short episodes at first (it falls): a cheap iteration
+def test_mujoco_benchmark_run_is_the_same_on_1_and_2_workers(tmp_path, task):
+    """``benchmarks.mujoco --ray-workers N``'s run of VBPPE (its smoke settings): the same evaluations for N = 1, 2."""
+    pytest.importorskip("mujoco")
+    pytest.importorskip("rl_zoo3")
+    import csv
+
+    from benchmarks.mujoco import run_one
+
+    threads = th.get_num_threads()  # run_one sets one torch thread (as in its own process)
+    columns = {}
+    try:
+        for n in (1, 2):
+            run_one(("vbppe", task, 0, 2000, 1000, 1, tmp_path / f"ray{n}", n, None))  # this module's Ray instance
+            with open(tmp_path / f"ray{n}" / "runs" / f"vbppe_{task}_seed0.csv") as file:
+                rows = list(csv.DictReader(file))
+            columns[n] = [(r["timesteps"], r["eval_return"], r["eval_mean_policy"]) for r in rows]
+    finally:
+        th.set_num_threads(threads)
+    assert len(columns[1]) >= 2 and columns[1] == columns[2]
+
+
 # --- runs recorded before the engine was merged (tests/recorded_runs.py) --------------------------------------------
 
 
@@ -296,16 +332,20 @@ def test_ray_run_is_as_recorded(name):
 # --- a killed learner on Ray (in process: tests/test_killed_learner.py) ---------------------------------------------
 
 
-@pytest.mark.slow  # 3 subprocesses, each starting 2 Ray workers: about 1 min on 2 idle cores, minutes on busy ones
-def test_a_learner_on_ray_killed_twice_resumes_bit_for_bit(tmp_path, two_workers):
-    """Training subprocesses on this module's Ray (2 workers each) are SIGKILLed, resumed, and lose nothing."""
+@pytest.mark.slow  # 2 subprocesses, each starting 2 Ray workers: about 40 s on 2 idle cores, minutes on busy ones
+def test_a_learner_on_ray_killed_resumes_bit_for_bit(tmp_path, two_workers):
+    """
+    A training subprocess on this module's Ray (2 workers) is SIGKILLed and resumed, and loses nothing. One kill here
+    (each child pays for its Ray workers' start); kills of resumed runs: ``tests/test_killed_learner.py`` (in process)
+    and ``python -m benchmarks.chaos learner --ray`` (20 kills, ``benchmarks/results/chaos.md``).
+    """
     import random
 
     from benchmarks.chaos import NO_STEP_LIMIT, StopAfter, kill_and_resume, same_state
 
     address = ray.get_runtime_context().gcs_address
-    report = kill_and_resume(tmp_path, kills=2, iterations=4, ray_address=address, max_delay=0.3, rng=random.Random(2))
-    assert len(report["kills"]) == 2 and report["children"] == 3
+    report = kill_and_resume(tmp_path, kills=1, iterations=4, ray_address=address, max_delay=0.3, rng=random.Random(2))
+    assert len(report["kills"]) == 1 and report["children"] == 2
     resumed = VBPPE.load(tmp_path / "final.zip")
     straight = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **SMALL)  # the children's layout and model
     straight.learn(NO_STEP_LIMIT, callback=StopAfter(4), log_interval=None)
