@@ -364,16 +364,18 @@ def report(out: Path, random_episodes: int = 100, reps: int = BOOTSTRAP_REPS) ->
         return "no runs yet"
     random = random_scores(out, random_episodes)
     lines = [
-        "| task | budget | algorithm | seeds | final score: IQM [95% CI] | mean [95% CI] | mean-parameter policy (mean) |",
+        "| task | env steps (median run) | algorithm | seeds | final score: IQM [95% CI] | mean [95% CI] "
+        "| mean-parameter policy (mean) |",
         "|---|---:|---|---:|---:|---:|---:|",
     ]
     present = [algo for algo in ALGOS if any((algo, task) in runs for task in TASKS)]
     finals: dict[str, dict[str, np.ndarray]] = {algo: {} for algo in present}
-    for task, budget in TASKS.items():
+    for task in TASKS:
         for algo in present:
             seeds = runs.get((algo, task), [])
             if not seeds:
                 continue
+            budget = float(np.median([d["timesteps"][-1] for d in seeds]))  # the runs' own (--budget), not TASKS'
             final = np.array([[d["eval_return"][-1]] for d in seeds])
             finals[algo][task] = final
             scores = {algo: final}
@@ -456,7 +458,8 @@ def figures(
     tasks = [t for t in TASKS if any((a, t) in runs for a in ALGOS)]
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.6), squeeze=False)
     for ax, task in zip(axes[0], tasks, strict=True):
-        grid = np.linspace(0, TASKS[task], EVAL_POINTS + 1)
+        ends = [d["timesteps"][-1] for a in ALGOS for d in runs.get((a, task), []) if len(d["timesteps"]) > 1]
+        grid = np.linspace(0, min(ends, default=TASKS[task]), EVAL_POINTS + 1)  # no curve extrapolated
         for algo in ALGOS:
             seeds = [d for d in runs.get((algo, task), []) if len(d["timesteps"]) > 1]  # recorded finals: no curve
             if not seeds:

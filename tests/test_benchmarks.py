@@ -1,5 +1,6 @@
 """The benchmark scripts run and write what they promise (tiny budgets)."""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -39,35 +40,33 @@ def test_train_main_job(tmp_path):
     assert saved.n_iterations == 2 and saved.num_timesteps == 2 * 26 * 26 * 200
 
 
-def test_paper_experiment_smoke(tmp_path):
-    pytest.importorskip("matplotlib")
-    args = ["benchmarks.paper", "--iterations", "3", "--eval-every", "2", "--max-seeds", "1", "--workers", "1"]
-    out = run(*args, "--output", str(tmp_path))
-    assert "Table I" in out and "Table II" in out
-    for name in ("vbppe_seed0.csv", "ephe_rw_seed0.csv", "vbppe_printed_seed0.csv"):
-        assert (tmp_path / "curves" / name).exists()
-    assert (tmp_path / "fig1_reward.png").exists() and (tmp_path / "fig2_entropy.png").exists()
-    # A rerun skips what finished and only rebuilds the report.
-    assert "0 runs to do" in run(*args, "--output", str(tmp_path))
-
-
-def test_paper_experiment_resumes_from_the_archive(tmp_path):
-    """Packed into runs.tar.xz, the curves are read as before and a rerun still skips them."""
+def test_paper_experiment_smoke_and_resume_from_the_archive(tmp_path):
+    """
+    The paper's experiment on a tiny budget: its tables, curves and figures. Packed into runs.tar.xz, the curves are
+    read as before, and a rerun skips them and only rebuilds the report (one subprocess run fewer than two tests).
+    """
     pytest.importorskip("matplotlib")
     from benchmarks._runs import ARCHIVE, finished_runs, load_curves, pack
 
-    args = ["benchmarks.paper", "--iterations", "2", "--eval-every", "1", "--max-seeds", "1", "--workers", "1"]
-    args += ["--runs", "vbppe", "--output", str(tmp_path)]
-    run(*args)
+    args = ["benchmarks.paper", "--iterations", "3", "--eval-every", "2", "--max-seeds", "1", "--workers", "1"]
+    out = run(*args, "--output", str(tmp_path))
+    assert "Table I" in out and "Table II" in out
+    names = ["ephe_rw_seed0", "vbppe_printed_seed0", "vbppe_seed0"]
+    for name in names:
+        assert (tmp_path / "curves" / f"{name}.csv").exists()
+    assert (tmp_path / "fig1_reward.png").exists() and (tmp_path / "fig2_entropy.png").exists()
     before = load_curves(tmp_path)
-    assert pack(tmp_path) == ["curves/vbppe_seed0.csv"] and (tmp_path / ARCHIVE).exists()
+    assert pack(tmp_path) == [f"curves/{name}.csv" for name in names] and (tmp_path / ARCHIVE).exists()
     assert not (tmp_path / "curves" / "vbppe_seed0.csv").exists() and (tmp_path / "curves" / "timing.csv").exists()
-    assert finished_runs(tmp_path) == {"vbppe_seed0"}
+    assert finished_runs(tmp_path) == set(names)
     after = load_curves(tmp_path)
-    assert list(after) == ["vbppe"] and after["vbppe"][0].keys() == before["vbppe"][0].keys()
-    for column, values in before["vbppe"][0].items():
-        np.testing.assert_array_equal(after["vbppe"][0][column], values)
-    assert "0 runs to do" in run(*args)
+    assert list(after) == list(before) and after["vbppe"][0].keys() == before["vbppe"][0].keys()
+    for run_name in before:
+        for column, values in before[run_name][0].items():
+            np.testing.assert_array_equal(after[run_name][0][column], values)
+    # A rerun skips what finished and only rebuilds the report, from the archive.
+    rerun = run(*args, "--output", str(tmp_path))
+    assert "0 runs to do" in rerun and "Table I" in rerun
 
 
 def test_last_100_is_the_papers_metric():
@@ -110,7 +109,7 @@ def test_mujoco_benchmark_smoke(tmp_path):
     assert "Aggregate over Hopper-v5" in out
     for algo in ("vbppe", "ephe_rw", "ars", "vbppe_k2i"):
         assert (tmp_path / "runs" / f"{algo}_Hopper-v5_seed0.csv").exists()
-        assert f"| Hopper-v5 | 3e+06 | {algo} | 1 |" in out
+        assert re.search(rf"\| Hopper-v5 \| [234]e\+03 \| {algo} \| 1 \|", out), algo  # the steps run: 2,000 + overshoot
     assert (tmp_path / "performance_profile.png").exists() and (tmp_path / "sample_efficiency.png").exists()
     assert "0 runs to do" in run(*args)
 
