@@ -67,8 +67,8 @@ def variant_kwargs(name: str) -> dict[str, Any]:
     The constructor settings a variant name gives beyond the paper's: ``J<n>`` population, ``K<n>`` episodes per
     candidate, ``L<n>`` reused iterations, ``A<h>x<h>...`` hidden layers (``A0``: linear), ``S<x>`` init_std,
     ``D<x>`` KL bound, ``E<x>`` ESS fraction, ``R<n>`` the reward regression with ``reward_history=n``, ``G<kernel>``
-    its kernel, ``M`` mirrored sampling, ``C`` common random numbers; e.g. ``vbppe_J16_K4_L2_A16_S0.5_D1``,
-    ``vbppe_J26_K1_R4_M_C``.
+    its kernel, ``O`` its per-iteration offsets (``iteration_offsets=True``), ``M`` mirrored sampling, ``C`` common
+    random numbers; e.g. ``vbppe_J16_K4_L2_A16_S0.5_D1``, ``vbppe_J26_K1_R4_M_C``.
     """
     algo, population, episodes, reuse = parse_variant(name)
     tokens = {token[0]: token[1:] for token in name[len(algo) + 1 :].split("_")}
@@ -88,6 +88,8 @@ def variant_kwargs(name: str) -> dict[str, Any]:
         kwargs["reward_history"] = int(tokens["R"])
     if "G" in tokens:
         kwargs["reward_model_kwargs"] = dict(kernel=tokens["G"])
+    if "O" in tokens:
+        kwargs["reward_model_kwargs"] = dict(kwargs.get("reward_model_kwargs", {}), iteration_offsets=True)
     if "M" in tokens:
         kwargs["mirrored_sampling"] = True
     if "C" in tokens:

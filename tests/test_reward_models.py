@@ -239,6 +239,7 @@ def test_non_finite_returns_stop_and_keep_the_regression_data():
         (dict(reward_history=3), "regression"),
         (dict(reward_model="regression", reward_model_kwargs=dict(kernel="matern")), "kernel"),
         (dict(reward_model="regression", reward_model_kwargs=dict(width=2)), "unknown keys"),
+        (dict(reward_model="regression", reward_model_kwargs=dict(iteration_offsets=1)), "iteration_offsets"),
         (dict(mirrored_sampling=True, population_size=5), "even"),
         (dict(mirrored_sampling=1), "mirrored_sampling must be a bool"),
     ],
@@ -377,6 +378,35 @@ def test_kernel_independent_in_training():
     record = model.last_iteration
     assert record.reward_fallback is None
     np.testing.assert_allclose(record.v_tilde, pooled_noise_variance(record.returns, True) / 2)
+
+
+@pytest.mark.parametrize("kernel", ["rbf", "linear"])
+def test_iteration_offsets_make_each_iterations_level_irrelevant(kernel):
+    """
+    With ``iteration_offsets``, a constant added to each earlier iteration's fitness (its initial states' shared effect
+    under common random numbers) changes nothing, and one added to this iteration moves ``r_tilde`` by it; without
+    them, the same constants change the fit.
+    """
+    rng = np.random.default_rng(5)
+    theta, fitness, loc, scale, _ = _estimate_case()
+    old_theta = loc + scale * rng.normal(size=(3 * 8, 6))  # three earlier iterations of J = 8
+    old_fitness = (old_theta[:, 0] - loc[0]) + 0.3 * rng.normal(size=24)
+    levels = np.repeat([40.0, -25.0, 90.0], 8)  # one constant per earlier iteration
+    for offsets in (True, False):
+        base = regression_estimate(theta, fitness, loc, scale, (old_theta, old_fitness), kernel, True, offsets)
+        moved = regression_estimate(theta, fitness + 7.0, loc, scale, (old_theta, old_fitness + levels), kernel, True, offsets)
+        assert base.fallback is None and moved.fallback is None
+        if offsets:
+            np.testing.assert_allclose(moved.r_tilde, base.r_tilde + 7.0, rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(moved.v_tilde, base.v_tilde, rtol=1e-7)
+        else:
+            assert not np.allclose(moved.r_tilde - moved.r_tilde.mean(), base.r_tilde - base.r_tilde.mean(), rtol=1e-3)
+
+
+def test_iteration_offsets_in_training():
+    options = dict(REGRESSION, common_random_numbers=True, reward_model_kwargs=dict(iteration_offsets=True))
+    model = VBPPE("MlpPolicy", make_vec_pendulum(4), **options).learn(4 * ITER)
+    assert model.reward_model_kwargs == dict(iteration_offsets=True) and model.last_iteration.reward_fallback is None
 
 
 def test_the_regression_data_cannot_change_size_at_load(tmp_path):

@@ -253,6 +253,7 @@ def regression_estimate(
     history: tuple[np.ndarray, np.ndarray] | None = None,
     kernel: Kernel = "rbf",
     common_episodes: bool = False,
+    iteration_offsets: bool = False,
 ) -> RewardEstimate:
     """
     ``(r_tilde, v_tilde)`` of this iteration's candidates by the Bayesian reward regression (see the module docstring).
@@ -265,12 +266,23 @@ def regression_estimate(
     :param kernel: one of :data:`KERNELS`
     :param common_episodes: episode ``k`` of every candidate shares its initial state (common random numbers; used by
         ``"independent"``'s noise estimate)
+    :param iteration_offsets: (``"rbf"``, ``"linear"``) give each iteration its own fixed offset: every iteration's
+        mean fitness is subtracted from its candidates' before the fit, so only the comparisons within an iteration
+        inform it. Under common random numbers all candidates of an iteration share their episodes' initial states,
+        whose effect on the return is the same for all of them and differs between iterations; without offsets, the
+        regression reads that difference as noise (or as signal). The history then has ``len(old_fitness) / J`` whole
+        iterations of ``J = len(theta)`` rows each.
     """
     fitness = np.asarray(fitness, dtype=np.float64)
     mean_fitness = fitness.mean(axis=1)
     n_current, replicates = fitness.shape
     old_theta, old_fitness = history if history is not None else (np.zeros((0, theta.shape[1])), np.zeros(0))
-    y = np.concatenate([mean_fitness, old_fitness])
+    if iteration_offsets and kernel in ("rbf", "linear"):
+        old_fitness = np.asarray(old_fitness, dtype=np.float64).reshape(-1, n_current)
+        old_fitness = (old_fitness - old_fitness.mean(axis=1, keepdims=True)).reshape(-1)
+        # The current iteration's offset is its mean: the estimate moves with it (shift invariance) and is added back.
+    offset = float(mean_fitness.mean()) if iteration_offsets else 0.0
+    y = np.concatenate([mean_fitness - offset, old_fitness])
     n_points = y.shape[0]
     if kernel == "none":
         return RewardEstimate(mean_fitness.copy(), np.zeros_like(mean_fitness), None, {"n_points": float(n_current)})
@@ -298,7 +310,7 @@ def regression_estimate(
         fit = gp_posterior(z, standardised, n_current, kernel, replicates, (ss_within, n_current * (replicates - 1)))
     except np.linalg.LinAlgError:
         return _fallback("linalg_error", mean_fitness, n_points)
-    r_tilde = shift + spread * fit.mean
+    r_tilde = offset + shift + spread * fit.mean
     v_tilde = spread * spread * fit.var
     if not (np.all(np.isfinite(r_tilde)) and np.all(np.isfinite(v_tilde))):
         return _fallback("non_finite", mean_fitness, n_points)

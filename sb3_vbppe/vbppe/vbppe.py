@@ -72,7 +72,9 @@ class VBPPE(ParameterExplorationAlgorithm):
     :param reward_model_kwargs: options of the regression: ``kernel`` (``"rbf"``, default, ``"linear"``,
         ``"independent"``: each candidate's own mean fitness with ``v_tilde`` from one noise variance pooled over the
         population, ``K >= 2``, or ``"none"``: each candidate's own mean fitness with ``v_tilde = 0``, the no-smoothing
-        ablation)
+        ablation) and ``iteration_offsets`` (default ``False``; ``True``: each iteration's fitness gets its own fixed
+        offset, so only comparisons within an iteration inform the ``"rbf"`` / ``"linear"`` fit, as common random
+        numbers call for)
     :param init_std: standard deviation of the initial Gaussian (the paper: 1)
     :param ensemble_size: ``M``, parameter vectors averaged when acting (``u*``); 0: act with the mean parameters
     :param reuse_iterations: ``L``: also weight the last ``L`` iterations' samples by importance sampling (paper
@@ -198,11 +200,15 @@ class VBPPE(ParameterExplorationAlgorithm):
             smooths = kwargs.get("kernel", "rbf") in ("rbf", "linear")
             self.reward_history = DEFAULT_REWARD_HISTORY if smooths else 0
         check_int("reward_history", self.reward_history, low=0)
-        unknown = set(kwargs) - {"kernel"}
+        unknown = set(kwargs) - {"kernel", "iteration_offsets"}
         if unknown:
-            raise ValueError(f"reward_model_kwargs has unknown keys {sorted(unknown)}; allowed: ['kernel']")
+            raise ValueError(
+                f"reward_model_kwargs has unknown keys {sorted(unknown)}; allowed: ['iteration_offsets', 'kernel']"
+            )
         if kwargs.get("kernel", "rbf") not in KERNELS:
             raise ValueError(f"reward_model_kwargs['kernel'] must be one of {KERNELS}, got {kwargs['kernel']!r}")
+        if not isinstance(kwargs.get("iteration_offsets", False), bool):
+            raise TypeError(f"reward_model_kwargs['iteration_offsets'] must be a bool, got {kwargs['iteration_offsets']!r}")
         self.reward_model_kwargs = kwargs
 
     def _setup_model(self) -> None:
@@ -245,6 +251,7 @@ class VBPPE(ParameterExplorationAlgorithm):
             None if buffer is None else buffer.data(),
             kernel,
             common_episodes=self.common_random_numbers,
+            iteration_offsets=bool((self.reward_model_kwargs or {}).get("iteration_offsets", False)),
         )
         if buffer is not None:
             buffer.add(theta=theta, fitness=np.asarray(fitness, dtype=np.float64).mean(axis=1))
