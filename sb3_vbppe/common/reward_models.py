@@ -280,7 +280,7 @@ def regression_estimate(
     if iteration_offsets and kernel in ("rbf", "linear"):
         old_fitness = np.asarray(old_fitness, dtype=np.float64).reshape(-1, n_current)
         old_fitness = (old_fitness - old_fitness.mean(axis=1, keepdims=True)).reshape(-1)
-        # The current iteration's offset is its mean: the estimate moves with it (shift invariance) and is added back.
+    # The current iteration's offset is its mean, taken out for the fit and added back to r_tilde.
     offset = float(mean_fitness.mean()) if iteration_offsets else 0.0
     y = np.concatenate([mean_fitness - offset, old_fitness])
     n_points = y.shape[0]
