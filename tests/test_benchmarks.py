@@ -122,6 +122,15 @@ def test_sample_efficiency_smoke(tmp_path):
     assert (tmp_path / "curves.png").exists() and (tmp_path / "table.md").exists()
 
 
+def test_temperature_binding_smoke():
+    out = run("benchmarks.temperature_binding", "--variants", "vbppe_J4_K1_R0_Gnone_C_E0.2", "--budget", "2400")
+    rows = [line for line in out.splitlines() if line.startswith("| vbppe_J4_K1_R0_Gnone_C_E0.2 | 100 |")]
+    assert len(rows) == 3  # the three stretches of the run
+    for row in rows:  # the four shares of each stretch sum to 1
+        shares = [float(cell) for cell in row.split("|")[4:8]]
+        assert sum(shares) == pytest.approx(1.0)
+
+
 def test_mujoco_benchmark_ray_flags_fail_early():
     """``--ray-workers`` with ``--workers > 1`` and no cluster address: an argparse error naming ``--ray-address``."""
     bad = subprocess.run(

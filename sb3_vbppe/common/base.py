@@ -322,7 +322,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
 
     def _make_policy(self) -> None:
         """Build the policy (``policy_kwargs`` plus this algorithm's ``ensemble_size``) on ``self.device``."""
-        policy_kwargs = dict(
+        policy_kwargs: dict[str, Any] = dict(
             self.policy_kwargs, ensemble_size=self.ensemble_size, normalize_observations=self.normalize_observations
         )
         self.policy = self.policy_class(self.observation_space, self.action_space, **policy_kwargs).to(self.device)  # type: ignore[assignment]
