@@ -475,7 +475,8 @@ def figures(
         ax.set_title(task)
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:  # a task whose runs kept no curves (recorded finals only) has no lines
+            ax.legend(fontsize=8)
     axes[0][0].set_ylabel("return (IQM over seeds, 95% CI)")
     fig.tight_layout()
     fig.savefig(out / "sample_efficiency.png", dpi=100)
