@@ -62,21 +62,28 @@ TASKS: dict[str, int] = {
 }
 
 
-def _unsmoothed(episodes: int, kernel: str) -> tuple[str, dict[str, Any]]:
-    """VBPPE scoring each candidate by its own mean over ``episodes`` (``kernel``: with or without ``v_tilde``), CRN."""
+def _unsmoothed(episodes: int, kernel: str, **extra: Any) -> tuple[str, dict[str, Any]]:
+    """
+    VBPPE scoring each candidate by its own mean over ``episodes`` (``kernel``: with or without ``v_tilde``), CRN;
+    ``extra``: further overrides of the entry.
+    """
     options = dict(reward_model="regression", reward_history=0, reward_model_kwargs=dict(kernel=kernel))
-    return "vbppe", dict(n_eval_episodes=episodes, common_random_numbers=True, **options)
+    return "vbppe", dict(n_eval_episodes=episodes, common_random_numbers=True, **options, **extra)
 
 
 #: VBPPE settings beyond the packaged entries (issue 23): name -> (algorithm, overrides of its entry on every task).
 #: ``vbppe_k1`` / ``vbppe_k2``: one / two episodes per candidate, each candidate's own mean return with ``v_tilde = 0``
 #: (``kernel="none"``), common random numbers; ``vbppe_k2i``: two episodes per candidate, each candidate's own mean with
 #: the noise variance pooled over the population (``kernel="independent"``), common random numbers
-#: (``results/reward_model.md`` measures all three on Pendulum).
+#: (``results/reward_model.md`` measures all three on Pendulum). ``vbppe_k1s`` / ``vbppe_k2s``: ``vbppe_k1`` /
+#: ``vbppe_k2`` with the larger step of that page's fourth round (``ess_fraction`` 0.2 / 0.3, so that the KL bound
+#: rather than the ESS bound sets it).
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "vbppe_k1": _unsmoothed(1, "none"),
     "vbppe_k2": _unsmoothed(2, "none"),
     "vbppe_k2i": _unsmoothed(2, "independent"),
+    "vbppe_k1s": _unsmoothed(1, "none", ess_fraction=0.2),
+    "vbppe_k2s": _unsmoothed(2, "none", ess_fraction=0.3),
 }
 ALGOS = ("vbppe", "ephe_rw", "ars", *VARIANTS)
 SEEDS = 5
