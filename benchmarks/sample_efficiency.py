@@ -68,7 +68,9 @@ def variant_kwargs(name: str) -> dict[str, Any]:
     candidate, ``L<n>`` reused iterations, ``A<h>x<h>...`` hidden layers (``A0``: linear), ``S<x>`` init_std,
     ``D<x>`` KL bound, ``E<x>`` ESS fraction, ``R<n>`` the reward regression with ``reward_history=n``, ``G<kernel>``
     its kernel, ``O`` its per-iteration offsets (``iteration_offsets=True``), ``M`` mirrored sampling, ``C`` common
-    random numbers; e.g. ``vbppe_J16_K4_L2_A16_S0.5_D1``, ``vbppe_J26_K1_R4_M_C``.
+    random numbers; e.g. ``vbppe_J16_K4_L2_A16_S0.5_D1``, ``vbppe_J26_K1_R4_M_C``. ``N`` makes it the research
+    prototype :class:`benchmarks.noise_probes.NoiseProbeVBPPE` (a pooled-noise ``v_tilde``), with ``P<m>`` noise
+    probes, ``V<x>`` the factor on the noise and ``X`` split weights (see :func:`variant_class`).
     """
     algo, population, episodes, reuse = parse_variant(name)
     tokens = {token[0]: token[1:] for token in name[len(algo) + 1 :].split("_")}
@@ -94,7 +96,27 @@ def variant_kwargs(name: str) -> dict[str, Any]:
         kwargs["mirrored_sampling"] = True
     if "C" in tokens:
         kwargs["common_random_numbers"] = True
+    prototype = {"P": ("noise_probes", int), "V": ("noise_scale", float), "X": ("split_weights", bool)}
+    for token, (key, kind) in prototype.items():
+        if token in tokens:
+            if "N" not in tokens:
+                raise ValueError(f"variant {name}: {token} needs N (the noise-probe prototype)")
+            kwargs[key] = True if kind is bool else kind(tokens[token])
     return kwargs
+
+
+def variant_class(name: str) -> type:
+    """The class a variant trains: the ``N`` token's research prototype, else VBPPE or EPHE-RW."""
+    from sb3_vbppe import EPHERW, VBPPE
+
+    algo = parse_variant(name)[0]
+    if "N" in {token[0] for token in name[len(algo) + 1 :].split("_")}:
+        if algo != "vbppe":
+            raise ValueError(f"variant {name}: N (the noise-probe prototype) is VBPPE's")
+        from benchmarks.noise_probes import NoiseProbeVBPPE
+
+        return NoiseProbeVBPPE
+    return {"VBPPE": VBPPE, "EPHERW": EPHERW}[ALGOS[algo][0]]
 
 
 def sweep_variants(sweep: str, reuse_j: int, reuse_k: int) -> list[str]:
@@ -108,12 +130,11 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
     variant, seed, budget, eval_every, out = job
     import torch as th
 
-    from sb3_vbppe import EPHERW, VBPPE
     from sb3_vbppe.envs import evaluate_pendulum, make_vec_pendulum
 
     th.set_num_threads(1)
-    algo_key, population, episodes, _ = parse_variant(variant)
-    algo = {"VBPPE": VBPPE, "EPHERW": EPHERW}[ALGOS[algo_key][0]]
+    _, population, episodes, _ = parse_variant(variant)
+    algo = variant_class(variant)
     model = algo("MlpPolicy", make_vec_pendulum(population * episodes, seed=seed), seed=seed, **variant_kwargs(variant))
     rows: list[dict[str, Any]] = []
     marks = sorted({*range(eval_every, budget + 1, eval_every), *BUDGETS})
@@ -235,7 +256,7 @@ def figure(curves: dict[str, list[dict[str, np.ndarray]]], out: Path) -> None:
 
     def extras(variant: str) -> str:
         algo = parse_variant(variant)[0]
-        return "_".join(t for t in variant[len(algo) + 1 :].split("_") if t[0] in "ASDERGMC")
+        return "_".join(t for t in variant[len(algo) + 1 :].split("_") if t[0] in "ASDERGMCNPVX")
 
     # Panels: per algorithm, the K sweep for each J; the reuse sweep with its L = 0 baseline; other settings.
     panels: dict[tuple[str, str], list[tuple[str, str]]] = {}

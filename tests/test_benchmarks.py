@@ -122,6 +122,73 @@ def test_sample_efficiency_smoke(tmp_path):
     assert (tmp_path / "curves.png").exists() and (tmp_path / "table.md").exists()
 
 
+def _prototype(variant: str, iterations: int):
+    from benchmarks.sample_efficiency import variant_class, variant_kwargs
+    from sb3_vbppe.envs import make_vec_pendulum
+
+    kwargs = variant_kwargs(variant)
+    env = make_vec_pendulum(kwargs["population_size"] * kwargs["n_eval_episodes"], seed=3)
+    model = variant_class(variant)("MlpPolicy", env, seed=3, **kwargs)
+    steps_per_iteration = 200 * (kwargs["population_size"] + kwargs.get("noise_probes", 0))
+    return model.learn(iterations * steps_per_iteration), steps_per_iteration
+
+
+def test_noise_probe_prototype_without_noise_is_vbppe():
+    """With no noise source (K = 1, no probes) the prototype's iteration is VBPPE's, draw for draw."""
+    from sb3_vbppe import VBPPE
+
+    prototype, _ = _prototype("vbppe_J4_K1_R0_Gnone_C_N", 3)
+    assert type(prototype).__name__ == "NoiseProbeVBPPE"
+    reference, _ = _prototype("vbppe_J4_K1_R0_Gnone_C", 3)
+    assert type(reference) is VBPPE
+    for name in ("loc", "scale"):
+        assert th_equal(getattr(prototype.search_distribution, name), getattr(reference.search_distribution, name))
+    assert np.array_equal(prototype.last_iteration.v_tilde, np.zeros(4))
+
+
+def th_equal(a, b) -> bool:
+    return bool((a == b).all())
+
+
+def test_noise_probes_count_their_steps_and_split_the_update():
+    from benchmarks.sample_efficiency import variant_class, variant_kwargs
+    from sb3_vbppe.common.temperature import solve_temperature
+    from sb3_vbppe.envs import make_vec_pendulum
+
+    model, steps = _prototype("vbppe_J4_K1_R0_Gnone_C_N_P2_V0.5", 2)
+    assert model.num_timesteps == 2 * steps  # the 2 probe episodes per iteration are counted
+    assert len(model.noise_ring) == 2 and all(dof == 1 for _, dof in model.noise_ring)
+    noise = sum(ss for ss, _ in model.noise_ring) / 2
+    assert noise > 0 and np.allclose(model.last_iteration.v_tilde, 0.5 * noise)
+
+    # Split weights: the location is eq. 6 with the v_tilde = 0 weights, the scale eq. 6 with the noise weights.
+    variant = "vbppe_J4_K1_R0_Gnone_C_N_P2_X"
+    kwargs = variant_kwargs(variant)
+    model = variant_class(variant)("MlpPolicy", make_vec_pendulum(4, seed=5), seed=5, **kwargs)
+    before = model.search_distribution.clone()
+    model.learn(steps)
+    last = model.last_iteration
+    assert last.v_tilde[0] > 0
+    log_prob = before.log_prob(th_tensor(last.theta)).numpy()
+    distributions = []
+    for v in (np.zeros(4), last.v_tilde):
+        solution = solve_temperature(last.r_tilde, v, log_prob, model.alpha_, model.kl_bound, model.ess_bound, None)
+        distribution = before.clone()
+        distribution.update(last.theta, 4 * solution.weights)
+        distributions.append(distribution)
+    assert th_equal(model.search_distribution.loc, distributions[0].loc)
+    assert th_equal(model.search_distribution.scale, distributions[1].scale)
+    assert not th_equal(distributions[0].scale, distributions[1].scale)  # the noise changed the weights
+    with pytest.raises(ValueError, match="noise_probes"):
+        _prototype("vbppe_J4_K2_R0_Gnone_C_N_P2", 1)
+
+
+def th_tensor(x):
+    import torch as th
+
+    return th.as_tensor(np.array(x))
+
+
 def test_temperature_binding_smoke():
     out = run("benchmarks.temperature_binding", "--variants", "vbppe_J4_K1_R0_Gnone_C_E0.2", "--budget", "2400")
     rows = [line for line in out.splitlines() if line.startswith("| vbppe_J4_K1_R0_Gnone_C_E0.2 | 100 |")]

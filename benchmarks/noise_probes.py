@@ -1,0 +1,148 @@
+"""
+A research prototype, not a package option: VBPPE at ``K = 1`` with an honest ``v_tilde`` from a few *noise probes*,
+and with *split weights*. Measured on Pendulum by ``benchmarks/sample_efficiency.py`` (variant tokens ``N``, ``P<m>``,
+``V<x>``, ``X``; ``benchmarks/results/reward_model.md``, fifth round). It lost, so it stays here.
+
+The question it answers: at ``K = 1`` each candidate's own return with ``v_tilde = 0`` learns fastest, but the search
+distribution narrows at every update, also in the coordinates the return ignores (``docs/algorithm.md``, section
+11); the paper's cure is an honest ``v_tilde``, the variance of a one-episode comparison, which ``K = 1`` cannot
+estimate from the candidates' own returns. Here:
+
+* ``noise_probes = m``: after the iteration's ``J`` episodes, its first ``m`` candidates (a random subset: the
+  candidates are i.i.d. draws, or mirrored pairs) run one more episode each from a second initial state shared by
+  all ``m`` (common random numbers, as the main episodes). The ``(m, 2)`` table of their two returns gives the
+  interaction variance, the noise of a comparison between candidates that start from the same state (the residual
+  of the two-way model, :func:`~sb3_vbppe.common.reward_models.pooled_noise_variance`, ``m - 1`` degrees of
+  freedom). The probes' steps count in ``num_timesteps`` like any other: ``m`` extra episodes per iteration.
+* ``noise_pool = N`` (:data:`NOISE_POOL`): the noise variance is pooled over the last ``N`` iterations (sums of
+  squares over degrees of freedom). At ``K >= 2`` (no probes) the iteration's own ``(J, K)`` table gives it.
+* ``v_tilde = noise_scale * sigma**2 / K`` for every candidate (``noise_scale = 1``: the honest variance; smaller: a
+  tempered one, for the trade-off), with ``r_tilde`` each candidate's own mean return.
+* ``split_weights``: the location follows the weights of the solve with ``v_tilde = 0`` (the full KL step) and the
+  scale those of the solve with the noise ``v_tilde`` (eq. 6 run twice, its location from the first, its scale from
+  the second): the step is not shrunk, only the narrowing.
+
+Everything else is :class:`~sb3_vbppe.VBPPE`'s iteration (``reward_model="regression"``, ``kernel="none"``); with
+``noise_probes=0`` at ``K = 1`` it is exactly that run (same draws, same weights). The noise ring is plain Python
+state: these models are not for saving or resuming.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_vbppe import VBPPE
+from sb3_vbppe.common.base import ENV_SEED_HIGH, _TrainingSink
+from sb3_vbppe.common.record import IterationRecord
+from sb3_vbppe.common.reward_models import pooled_noise_variance
+from sb3_vbppe.common.temperature import solve_temperature
+from sb3_vbppe.envs import make_vec_pendulum
+from sb3_vbppe.rollout.engine import run_vec_env
+
+#: Iterations the noise variance is pooled over: with 4 probes, 30 degrees of freedom.
+NOISE_POOL = 10
+
+
+class NoiseProbeVBPPE(VBPPE):
+    """
+    VBPPE with the pooled noise ``v_tilde`` of the module docstring (Pendulum's vectorised env for the probes).
+
+    :param noise_probes: ``m`` probe episodes per iteration (``K = 1``; 0: none, and at ``K >= 2`` the replicates)
+    :param noise_scale: the factor on the pooled noise variance in ``v_tilde``
+    :param split_weights: location from the ``v_tilde = 0`` weights, scale from the noise ``v_tilde`` weights
+    :param kwargs: :class:`~sb3_vbppe.VBPPE`'s
+    """
+
+    def __init__(
+        self, *args: Any, noise_probes: int = 0, noise_scale: float = 1.0, split_weights: bool = False, **kwargs: Any
+    ) -> None:
+        self.noise_probes = int(noise_probes)
+        self.noise_scale = float(noise_scale)
+        self.split_weights = bool(split_weights)
+        super().__init__(*args, **kwargs)
+        if self.noise_probes == 1 or (self.noise_probes and self.n_eval_episodes != 1):
+            raise ValueError(f"noise_probes must be 0 or >= 2, with n_eval_episodes=1; got {noise_probes}")
+        self.noise_ring: deque[tuple[float, int]] = deque(maxlen=NOISE_POOL)
+        self.probe_env = make_vec_pendulum(self.noise_probes, seed=0) if self.noise_probes else None
+
+    def _noise_sums(self, fitness: np.ndarray, theta: th.Tensor, callback: BaseCallback, generator: th.Generator) -> bool:
+        """Add this iteration's noise sum of squares and degrees of freedom to the ring; False if training stopped."""
+        crn = self.common_random_numbers
+        if self.probe_env is not None:
+            m = self.noise_probes
+            probe_seed = int(th.randint(0, ENV_SEED_HIGH, (1,), generator=generator))
+            probe = run_vec_env(
+                self.policy,
+                self.probe_env,
+                theta[:m].to(th.float32).numpy(),
+                1,
+                probe_seed,
+                _TrainingSink(self, callback),
+                common_random_numbers=True,
+            )
+            if probe is None:
+                return False
+            table = np.column_stack([fitness[:m, 0], self._fitness(probe.returns, probe.lengths)[:, 0]])
+            self.noise_ring.append((pooled_noise_variance(table, True) * (m - 1), m - 1))
+        elif fitness.shape[1] >= 2:
+            n, k = fitness.shape
+            dof = (n - 1) * (k - 1) if crn else n * (k - 1)
+            self.noise_ring.append((pooled_noise_variance(fitness, crn) * dof, dof))
+        return True
+
+    def _iterate(self, callback: BaseCallback) -> bool:
+        start = time.perf_counter()
+        generator = self.rng.generator
+        theta = self.search_distribution.sample(self.population_size, generator, mirrored=self.mirrored_sampling)
+        log_prob = self.search_distribution.log_prob(theta).numpy()
+        env_seed = int(th.randint(0, ENV_SEED_HIGH, (1,), generator=generator))
+        callback.on_rollout_start()
+        result = self._evaluate(theta, env_seed, callback)
+        if result is None:
+            return False
+        self._check_returns(result.returns)
+        fitness = self._fitness(result.returns, result.lengths)
+        if not self._noise_sums(fitness, theta, callback, generator):
+            return False
+        callback.on_rollout_end()
+        r_tilde = fitness.mean(axis=1)
+        dof = sum(d for _, d in self.noise_ring)
+        noise = sum(s for s, _ in self.noise_ring) / dof if dof else 0.0
+        v_tilde = np.full_like(r_tilde, self.noise_scale * noise / self.n_eval_episodes)
+
+        def solve(v: np.ndarray) -> Any:
+            return solve_temperature(r_tilde, v, log_prob, self.alpha_, self.kl_bound, self.ess_bound, None)
+
+        solution = solve(v_tilde)
+        distribution = self.search_distribution
+        distribution.update(theta.numpy(), self.population_size * solution.weights)
+        if self.split_weights:
+            scale = distribution.scale.numpy().copy()
+            solution = solve(np.zeros_like(v_tilde))
+            distribution.update(theta.numpy(), self.population_size * solution.weights)
+            distribution._set(float(distribution.df), distribution.loc.numpy(), scale)
+        self._draw_acting_ensemble(generator)
+        self._n_updates += 1
+        self._last_iteration = IterationRecord(
+            iteration=self._n_updates,
+            num_timesteps=self.num_timesteps,
+            theta=theta.numpy(),
+            returns=result.returns,
+            lengths=result.lengths,
+            r_tilde=r_tilde,
+            v_tilde=v_tilde,
+            solution=solution,
+            n_reused=0,
+            reward_fallback=None,
+            reward_diagnostics={"noise_std": math.sqrt(noise)},
+            rollout_seconds=0.0,
+            update_seconds=time.perf_counter() - start,
+        )
+        return True
