@@ -68,9 +68,10 @@ def variant_kwargs(name: str) -> dict[str, Any]:
     candidate, ``L<n>`` reused iterations, ``A<h>x<h>...`` hidden layers (``A0``: linear), ``S<x>`` init_std,
     ``D<x>`` KL bound, ``E<x>`` ESS fraction, ``R<n>`` the reward regression with ``reward_history=n``, ``G<kernel>``
     its kernel, ``O`` its per-iteration offsets (``iteration_offsets=True``), ``M`` mirrored sampling, ``C`` common
-    random numbers; e.g. ``vbppe_J16_K4_L2_A16_S0.5_D1``, ``vbppe_J26_K1_R4_M_C``. ``N`` makes it the research
-    prototype :class:`benchmarks.noise_probes.NoiseProbeVBPPE` (a pooled-noise ``v_tilde``), with ``P<m>`` noise
-    probes, ``V<x>`` the factor on the noise and ``X`` split weights (see :func:`variant_class`).
+    random numbers, ``Z`` observation normalisation (``normalize_observations=True``); e.g.
+    ``vbppe_J16_K4_L2_A16_S0.5_D1``, ``vbppe_J26_K1_R4_M_C``. ``N`` makes it the research prototype
+    :class:`benchmarks.noise_probes.NoiseProbeVBPPE` (a pooled-noise ``v_tilde``), with ``P<m>`` noise probes,
+    ``V<x>`` the factor on the noise and ``X`` split weights (see :func:`variant_class`).
     """
     algo, population, episodes, reuse = parse_variant(name)
     tokens = {token[0]: token[1:] for token in name[len(algo) + 1 :].split("_")}
@@ -96,6 +97,8 @@ def variant_kwargs(name: str) -> dict[str, Any]:
         kwargs["mirrored_sampling"] = True
     if "C" in tokens:
         kwargs["common_random_numbers"] = True
+    if "Z" in tokens:
+        kwargs["normalize_observations"] = True
     prototype = {"P": ("noise_probes", int), "V": ("noise_scale", float), "X": ("split_weights", bool)}
     for token, (key, kind) in prototype.items():
         if token in tokens:
@@ -256,7 +259,7 @@ def figure(curves: dict[str, list[dict[str, np.ndarray]]], out: Path) -> None:
 
     def extras(variant: str) -> str:
         algo = parse_variant(variant)[0]
-        return "_".join(t for t in variant[len(algo) + 1 :].split("_") if t[0] in "ASDERGMCNPVX")
+        return "_".join(t for t in variant[len(algo) + 1 :].split("_") if t[0] in "ASDERGMCNPVXZ")
 
     # Panels: per algorithm, the K sweep for each J; the reuse sweep with its L = 0 baseline; other settings.
     panels: dict[tuple[str, str], list[tuple[str, str]]] = {}

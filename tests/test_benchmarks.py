@@ -189,6 +189,16 @@ def th_tensor(x):
     return th.as_tensor(np.array(x))
 
 
+def test_mirror_symmetry_smoke():
+    out = run("benchmarks.mirror_symmetry", "--seeds", "1", "--pairs", "4", "--states", "2", "--train-steps", "2000")
+    rows = [line.split("|")[1:-1] for line in out.splitlines() if line.startswith("| initial") or line.startswith("| after")]
+    assert len(rows) == 2
+    for row in rows:
+        corr = [float(cell) for cell in row[2:4]]
+        diffs = [float(cell) for cell in row[4:6]]
+        assert all(-1.0 <= c <= 1.0 for c in corr) and all(d > 0 for d in diffs)
+
+
 def test_temperature_binding_smoke():
     out = run("benchmarks.temperature_binding", "--variants", "vbppe_J4_K1_R0_Gnone_C_E0.2", "--budget", "2400")
     rows = [line for line in out.splitlines() if line.startswith("| vbppe_J4_K1_R0_Gnone_C_E0.2 | 100 |")]
