@@ -305,7 +305,10 @@ def figure(curves: dict[str, list[dict[str, np.ndarray]]], out: Path) -> None:
         ax.grid(alpha=0.3)
         ax.legend(loc="lower right", fontsize=8)
     axes[0][0].set_ylabel("u* (100 episodes), median and IQR over seeds")
-    fig.tight_layout()
+    with warnings.catch_warnings():
+        # With many variants in one panel the legend is taller than the axes; the figure is still written.
+        warnings.simplefilter("ignore", UserWarning)
+        fig.tight_layout()
     fig.savefig(out / "curves.png", dpi=100)
     plt.close(fig)
 
