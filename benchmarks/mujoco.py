@@ -396,36 +396,54 @@ def report(out: Path, random_episodes: int = 100, reps: int = BOOTSTRAP_REPS) ->
                 f"{iqm_ci[algo][1, 0]:.1f}] | {mean[algo][0]:.1f} [{mean_ci[algo][0, 0]:.1f}, {mean_ci[algo][1, 0]:.1f}] | "
                 f"{mean_policy} |"
             )
-    # Aggregate over the tasks every algorithm has runs of, with normalised scores.
+    # Aggregate over the tasks every algorithm has runs of, with normalised scores; then, if some algorithms have runs
+    # of every task, over all tasks for those.
     common = [t for t in TASKS if all(t in finals[a] for a in present)]
     if common:
-        n_seeds = min(finals[a][t].shape[0] for a in present for t in common)
-
-        def normalised(algo: str) -> np.ndarray:
-            return np.array(
-                [(finals[algo][t][:n_seeds, 0] - random[t]) / (REFERENCE_SCORES[t] - random[t]) for t in common]
-            ).T  # (seeds, tasks)
-
-        scores = {algo: normalised(algo) for algo in present}
-        aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])  # noqa: E731
-        point, ci = rly.get_interval_estimates(scores, aggregate, reps=reps)
-        references = ", ".join(f"{t} {REFERENCE_SCORES[t]:g}" for t in common)
-        lines += [
-            "",
-            f"Aggregate over {', '.join(common)} (the first {n_seeds} seeds of each), scores normalised per task as "
-            f"`(score - random) / (reference - random)` with the random-policy scores below and the references "
-            f"{references} (the zoo's ARS table; for InvertedDoublePendulum its largest possible return):",
-            "",
-        ]
-        lines += ["| algorithm | IQM [95% CI] | mean [95% CI] |", "|---|---:|---:|"]
-        for algo in present:
-            lines.append(
-                f"| {algo} | {point[algo][0]:.3f} [{ci[algo][0, 0]:.3f}, {ci[algo][1, 0]:.3f}] | "
-                f"{point[algo][1]:.3f} [{ci[algo][0, 1]:.3f}, {ci[algo][1, 1]:.3f}] |"
-            )
+        aggregate_lines, scores = _aggregate(finals, present, common, random, reps)
+        lines += aggregate_lines
         figures(runs, scores, random, out, reps)
+    complete = [a for a in present if all(t in finals[a] for t in TASKS)]
+    if complete and len(common) < len(TASKS):
+        lines += _aggregate(finals, complete, list(TASKS), random, reps)[0]
     lines += ["", "Random-policy scores (100 episodes): " + ", ".join(f"{t} {s:.1f}" for t, s in random.items())]
     return "\n".join(lines)
+
+
+def _aggregate(
+    finals: dict[str, dict[str, np.ndarray]], algos: list[str], tasks: list[str], random: dict[str, float], reps: int
+) -> tuple[list[str], dict[str, np.ndarray]]:
+    """The normalised-score aggregate table of ``algos`` over ``tasks`` (the first seeds all of them have)."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    n_seeds = min(finals[a][t].shape[0] for a in algos for t in tasks)
+
+    def normalised(algo: str) -> np.ndarray:
+        return np.array(
+            [(finals[algo][t][:n_seeds, 0] - random[t]) / (REFERENCE_SCORES[t] - random[t]) for t in tasks]
+        ).T  # (seeds, tasks)
+
+    scores = {algo: normalised(algo) for algo in algos}
+    aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])  # noqa: E731
+    point, ci = rly.get_interval_estimates(scores, aggregate, reps=reps)
+    references = ", ".join(f"{t} {REFERENCE_SCORES[t]:g}" for t in tasks)
+    lines = [
+        "",
+        f"Aggregate over {', '.join(tasks)} (the first {n_seeds} seeds of each), scores normalised per task as "
+        f"`(score - random) / (reference - random)` with the random-policy scores below and the references "
+        f"{references} (the zoo's ARS table; for InvertedDoublePendulum its largest possible return; for Walker2d "
+        f"the zoo's published ARS agent):",
+        "",
+        "| algorithm | IQM [95% CI] | mean [95% CI] |",
+        "|---|---:|---:|",
+    ]
+    for algo in algos:
+        lines.append(
+            f"| {algo} | {point[algo][0]:.3f} [{ci[algo][0, 0]:.3f}, {ci[algo][1, 0]:.3f}] | "
+            f"{point[algo][1]:.3f} [{ci[algo][0, 1]:.3f}, {ci[algo][1, 1]:.3f}] |"
+        )
+    return lines, scores
 
 
 def performance_profile_figure(scores: dict[str, np.ndarray], reps: int = BOOTSTRAP_REPS) -> Any:

@@ -71,7 +71,9 @@ def variant_kwargs(name: str) -> dict[str, Any]:
     random numbers, ``Z`` observation normalisation (``normalize_observations=True``); e.g.
     ``vbppe_J16_K4_L2_A16_S0.5_D1``, ``vbppe_J26_K1_R4_M_C``. ``N`` makes it the research prototype
     :class:`benchmarks.noise_probes.NoiseProbeVBPPE` (a pooled-noise ``v_tilde``), with ``P<m>`` noise probes,
-    ``V<x>`` the factor on the noise and ``X`` split weights (see :func:`variant_class`).
+    ``V<x>`` the factor on the noise and ``X`` split weights; ``Q<n>`` makes it the prototype
+    :class:`benchmarks.action_kernel.ActionKernelVBPPE` (the regression's kernel on the actions at ``n`` fixed
+    states; with ``R<n>``) (see :func:`variant_class`).
     """
     algo, population, episodes, reuse = parse_variant(name)
     tokens = {token[0]: token[1:] for token in name[len(algo) + 1 :].split("_")}
@@ -99,21 +101,37 @@ def variant_kwargs(name: str) -> dict[str, Any]:
         kwargs["common_random_numbers"] = True
     if "Z" in tokens:
         kwargs["normalize_observations"] = True
+    kwargs.update(_prototype_kwargs(name, tokens))
+    return kwargs
+
+
+def _prototype_kwargs(name: str, tokens: dict[str, str]) -> dict[str, Any]:
+    """The research prototypes' settings of a variant name (tokens ``N``, ``P``, ``V``, ``X``, ``Q``)."""
+    kwargs: dict[str, Any] = {}
     prototype = {"P": ("noise_probes", int), "V": ("noise_scale", float), "X": ("split_weights", bool)}
     for token, (key, kind) in prototype.items():
         if token in tokens:
             if "N" not in tokens:
                 raise ValueError(f"variant {name}: {token} needs N (the noise-probe prototype)")
             kwargs[key] = True if kind is bool else kind(tokens[token])
+    if "Q" in tokens:
+        if "R" not in tokens or "N" in tokens:
+            raise ValueError(f"variant {name}: Q (the action-kernel prototype) needs R<n> and no N")
+        kwargs["action_states"] = int(tokens["Q"])
     return kwargs
 
 
 def variant_class(name: str) -> type:
-    """The class a variant trains: the ``N`` token's research prototype, else VBPPE or EPHE-RW."""
+    """The class a variant trains: the ``Q`` or ``N`` token's research prototype, else VBPPE or EPHE-RW."""
     from sb3_vbppe import EPHERW, VBPPE
 
     algo = parse_variant(name)[0]
-    if "N" in {token[0] for token in name[len(algo) + 1 :].split("_")}:
+    letters = {token[0] for token in name[len(algo) + 1 :].split("_")}
+    if "Q" in letters:
+        from benchmarks.action_kernel import ActionKernelVBPPE
+
+        return ActionKernelVBPPE
+    if "N" in letters:
         if algo != "vbppe":
             raise ValueError(f"variant {name}: N (the noise-probe prototype) is VBPPE's")
         from benchmarks.noise_probes import NoiseProbeVBPPE
@@ -259,7 +277,7 @@ def figure(curves: dict[str, list[dict[str, np.ndarray]]], out: Path) -> None:
 
     def extras(variant: str) -> str:
         algo = parse_variant(variant)[0]
-        return "_".join(t for t in variant[len(algo) + 1 :].split("_") if t[0] in "ASDERGMCNPVXZ")
+        return "_".join(t for t in variant[len(algo) + 1 :].split("_") if t[0] in "ASDERGMCNPVXZQ")
 
     # Panels: per algorithm, the K sweep for each J; the reuse sweep with its L = 0 baseline; other settings.
     panels: dict[tuple[str, str], list[tuple[str, str]]] = {}

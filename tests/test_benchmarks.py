@@ -199,6 +199,16 @@ def test_mirror_symmetry_smoke():
         assert all(-1.0 <= c <= 1.0 for c in corr) and all(d > 0 for d in diffs)
 
 
+def test_episode_lengths_smoke():
+    pytest.importorskip("mujoco")
+    out = run("benchmarks.episode_lengths", "--algo", "vbppe_k2", "--task", "Swimmer-v5", "--steps", "3000", "--rows", "2")
+    rows = [line.split("|")[1:-1] for line in out.splitlines() if re.match(r"\| \d+ \|", line)]
+    assert len(rows) >= 2
+    for row in rows:
+        assert float(row[2]) == 1000.0  # Swimmer's episodes never end early
+        assert float(row[4]) == pytest.approx(float(row[3]))  # Swimmer's entry has no alive bonus offset
+
+
 def test_temperature_binding_smoke():
     out = run("benchmarks.temperature_binding", "--variants", "vbppe_J4_K1_R0_Gnone_C_E0.2", "--budget", "2400")
     rows = [line for line in out.splitlines() if line.startswith("| vbppe_J4_K1_R0_Gnone_C_E0.2 | 100 |")]
