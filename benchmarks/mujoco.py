@@ -77,14 +77,20 @@ def _unsmoothed(episodes: int, kernel: str, **extra: Any) -> tuple[str, dict[str
 #: the noise variance pooled over the population (``kernel="independent"``), common random numbers
 #: (``results/reward_model.md`` measures all three on Pendulum). ``vbppe_k1s`` / ``vbppe_k2s``: ``vbppe_k1`` /
 #: ``vbppe_k2`` with the larger step of that page's fourth round (``ess_fraction`` 0.2 / 0.3, so that the KL bound
-#: rather than the ESS bound sets it).
+#: rather than the ESS bound sets it). ``vbppe_k1n``: Pendulum's closest setting to its 2e6-step aim
+#: (``results/reward_model.md``, fifth round): one episode, ``ess_fraction=0.3``, ``kl_bound=1`` and 3% of the noise
+#: variance of four probe episodes per iteration as ``v_tilde`` (the prototype
+#: :class:`benchmarks.noise_probes.NoiseProbeVBPPE`).
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "vbppe_k1": _unsmoothed(1, "none"),
     "vbppe_k2": _unsmoothed(2, "none"),
     "vbppe_k2i": _unsmoothed(2, "independent"),
     "vbppe_k1s": _unsmoothed(1, "none", ess_fraction=0.2),
     "vbppe_k2s": _unsmoothed(2, "none", ess_fraction=0.3),
+    "vbppe_k1n": _unsmoothed(1, "none", ess_fraction=0.3, kl_bound=1.0, noise_probes=4, noise_scale=0.03),
 }
+#: Variants trained by the research prototype of ``benchmarks/noise_probes.py`` (its ``probe_env`` is the task).
+PROTOTYPE_VARIANTS = ("vbppe_k1n",)
 ALGOS = ("vbppe", "ephe_rw", "ars", *VARIANTS)
 SEEDS = 5
 EVAL_EPISODES = 10
@@ -183,6 +189,10 @@ def build(
             init_kwargs=None if ray_address is not None else local,
         )
     base = VARIANTS[algo][0] if algo in VARIANTS else algo
+    if algo in PROTOTYPE_VARIANTS:
+        from benchmarks.noise_probes import NoiseProbeVBPPE
+
+        return NoiseProbeVBPPE(policy, env, seed=seed, probe_env=task, **params), env
     return {"vbppe": VBPPE, "ephe_rw": EPHERW}[base](policy, env, seed=seed, **params), env
 
 

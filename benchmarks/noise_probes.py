@@ -57,11 +57,19 @@ class NoiseProbeVBPPE(VBPPE):
     :param noise_probes: ``m`` probe episodes per iteration (``K = 1``; 0: none, and at ``K >= 2`` the replicates)
     :param noise_scale: the factor on the pooled noise variance in ``v_tilde``
     :param split_weights: location from the ``v_tilde = 0`` weights, scale from the noise ``v_tilde`` weights
+    :param probe_env: the probes' env id (a VecEnv of ``m`` envs is made with SB3's ``make_vec_env``); ``None``:
+        Pendulum's vectorised env
     :param kwargs: :class:`~sb3_vbppe.VBPPE`'s
     """
 
     def __init__(
-        self, *args: Any, noise_probes: int = 0, noise_scale: float = 1.0, split_weights: bool = False, **kwargs: Any
+        self,
+        *args: Any,
+        noise_probes: int = 0,
+        noise_scale: float = 1.0,
+        split_weights: bool = False,
+        probe_env: str | None = None,
+        **kwargs: Any,
     ) -> None:
         self.noise_probes = int(noise_probes)
         self.noise_scale = float(noise_scale)
@@ -70,7 +78,13 @@ class NoiseProbeVBPPE(VBPPE):
         if self.noise_probes == 1 or (self.noise_probes and self.n_eval_episodes != 1):
             raise ValueError(f"noise_probes must be 0 or >= 2, with n_eval_episodes=1; got {noise_probes}")
         self.noise_ring: deque[tuple[float, int]] = deque(maxlen=NOISE_POOL)
-        self.probe_env = make_vec_pendulum(self.noise_probes, seed=0) if self.noise_probes else None
+        self.probe_env: Any = None
+        if self.noise_probes and probe_env is None:
+            self.probe_env = make_vec_pendulum(self.noise_probes, seed=0)
+        elif self.noise_probes:
+            from stable_baselines3.common.env_util import make_vec_env
+
+            self.probe_env = make_vec_env(probe_env, n_envs=self.noise_probes, seed=0)
 
     def _noise_sums(self, fitness: np.ndarray, theta: th.Tensor, callback: BaseCallback, generator: th.Generator) -> bool:
         """Add this iteration's noise sum of squares and degrees of freedom to the ring; False if training stopped."""

@@ -386,3 +386,16 @@ def test_mujoco_variants_are_their_entry_with_the_overrides():
             assert algo == "vbppe" and entry == {**base, **overrides, "n_envs": entry["n_envs"]}
             # common random numbers in process: one env per episode of an iteration
             assert entry["n_envs"] == entry["population_size"] * entry["n_eval_episodes"]
+
+
+def test_mujoco_prototype_variant_probes_its_own_task():
+    pytest.importorskip("mujoco")
+    from benchmarks import mujoco
+    from benchmarks.noise_probes import NoiseProbeVBPPE
+
+    model, env = mujoco.build("vbppe_k1n", "Swimmer-v5", 0)
+    assert isinstance(model, NoiseProbeVBPPE) and model.noise_probes == 4 and model.noise_scale == 0.03
+    assert model.probe_env.num_envs == 4 and model.probe_env.envs[0].spec.id == "Swimmer-v5"
+    model.learn(2 * 1000 * (model.population_size + model.noise_probes))  # Swimmer: 1000-step episodes
+    assert model.num_timesteps == 2 * 1000 * (model.population_size + 4) and len(model.noise_ring) == 2
+    assert model.last_iteration.v_tilde[0] > 0
