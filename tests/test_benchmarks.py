@@ -393,7 +393,7 @@ def test_mujoco_prototype_variant_probes_its_own_task():
     from benchmarks import mujoco
     from benchmarks.noise_probes import NoiseProbeVBPPE
 
-    model, env = mujoco.build("vbppe_k1n", "Swimmer-v5", 0)
+    model, _ = mujoco.build("vbppe_k1n", "Swimmer-v5", 0)
     assert isinstance(model, NoiseProbeVBPPE) and model.noise_probes == 4 and model.noise_scale == 0.03
     assert model.probe_env.num_envs == 4 and model.probe_env.envs[0].spec.id == "Swimmer-v5"
     model.learn(2 * 1000 * (model.population_size + model.noise_probes))  # Swimmer: 1000-step episodes
