@@ -17,7 +17,9 @@ estimate from the candidates' own returns. Here:
 * ``noise_pool = N`` (:data:`NOISE_POOL`): the noise variance is pooled over the last ``N`` iterations (sums of
   squares over degrees of freedom). At ``K >= 2`` (no probes) the iteration's own ``(J, K)`` table gives it.
 * ``v_tilde = noise_scale * sigma**2 / K`` for every candidate (``noise_scale = 1``: the honest variance; smaller: a
-  tempered one, for the trade-off), with ``r_tilde`` each candidate's own mean return.
+  tempered one, for the trade-off), with ``r_tilde`` each candidate's own mean return. With ``noise_ramp`` the factor
+  grows linearly from 0 at the start of ``learn`` to ``noise_scale`` at its ``total_timesteps``: full steps early,
+  the noise's brake late.
 * ``split_weights``: the location follows the weights of the solve with ``v_tilde = 0`` (the full KL step) and the
   scale those of the solve with the noise ``v_tilde`` (eq. 6 run twice, its location from the first, its scale from
   the second): the step is not shrunk, only the narrowing.
@@ -57,6 +59,7 @@ class NoiseProbeVBPPE(VBPPE):
     :param noise_probes: ``m`` probe episodes per iteration (``K = 1``; 0: none, and at ``K >= 2`` the replicates)
     :param noise_scale: the factor on the pooled noise variance in ``v_tilde``
     :param split_weights: location from the ``v_tilde = 0`` weights, scale from the noise ``v_tilde`` weights
+    :param noise_ramp: the factor grows linearly from 0 to ``noise_scale`` over ``learn``'s ``total_timesteps``
     :param probe_env: the probes' env id (a VecEnv of ``m`` envs is made with SB3's ``make_vec_env``); ``None``:
         Pendulum's vectorised env
     :param kwargs: :class:`~sb3_vbppe.VBPPE`'s
@@ -68,12 +71,14 @@ class NoiseProbeVBPPE(VBPPE):
         noise_probes: int = 0,
         noise_scale: float = 1.0,
         split_weights: bool = False,
+        noise_ramp: bool = False,
         probe_env: str | None = None,
         **kwargs: Any,
     ) -> None:
         self.noise_probes = int(noise_probes)
         self.noise_scale = float(noise_scale)
         self.split_weights = bool(split_weights)
+        self.noise_ramp = bool(noise_ramp)
         super().__init__(*args, **kwargs)
         if self.noise_probes == 1 or (self.noise_probes and self.n_eval_episodes != 1):
             raise ValueError(f"noise_probes must be 0 or >= 2, with n_eval_episodes=1; got {noise_probes}")
@@ -129,7 +134,10 @@ class NoiseProbeVBPPE(VBPPE):
         r_tilde = fitness.mean(axis=1)
         dof = sum(d for _, d in self.noise_ring)
         noise = sum(s for s, _ in self.noise_ring) / dof if dof else 0.0
-        v_tilde = np.full_like(r_tilde, self.noise_scale * noise / self.n_eval_episodes)
+        scale = self.noise_scale
+        if self.noise_ramp:
+            scale *= min(1.0, self.num_timesteps / max(self._total_timesteps, 1))
+        v_tilde = np.full_like(r_tilde, scale * noise / self.n_eval_episodes)
 
         def solve(v: np.ndarray) -> Any:
             return solve_temperature(r_tilde, v, log_prob, self.alpha_, self.kl_bound, self.ess_bound, None)

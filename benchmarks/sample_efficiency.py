@@ -71,9 +71,9 @@ def variant_kwargs(name: str) -> dict[str, Any]:
     random numbers, ``Z`` observation normalisation (``normalize_observations=True``); e.g.
     ``vbppe_J16_K4_L2_A16_S0.5_D1``, ``vbppe_J26_K1_R4_M_C``. ``N`` makes it the research prototype
     :class:`benchmarks.noise_probes.NoiseProbeVBPPE` (a pooled-noise ``v_tilde``), with ``P<m>`` noise probes,
-    ``V<x>`` the factor on the noise and ``X`` split weights; ``Q<n>`` makes it the prototype
-    :class:`benchmarks.action_kernel.ActionKernelVBPPE` (the regression's kernel on the actions at ``n`` fixed
-    states; with ``R<n>``) (see :func:`variant_class`).
+    ``V<x>`` the factor on the noise, ``W`` that factor ramped up over the run and ``X`` split weights; ``Q<n>``
+    makes it the prototype :class:`benchmarks.action_kernel.ActionKernelVBPPE` (the regression's kernel on the
+    actions at ``n`` fixed states; with ``R<n>``) (see :func:`variant_class`).
     """
     algo, population, episodes, reuse = parse_variant(name)
     tokens = {token[0]: token[1:] for token in name[len(algo) + 1 :].split("_")}
@@ -106,9 +106,14 @@ def variant_kwargs(name: str) -> dict[str, Any]:
 
 
 def _prototype_kwargs(name: str, tokens: dict[str, str]) -> dict[str, Any]:
-    """The research prototypes' settings of a variant name (tokens ``N``, ``P``, ``V``, ``X``, ``Q``)."""
+    """The research prototypes' settings of a variant name (tokens ``N``, ``P``, ``V``, ``W``, ``X``, ``Q``)."""
     kwargs: dict[str, Any] = {}
-    prototype = {"P": ("noise_probes", int), "V": ("noise_scale", float), "X": ("split_weights", bool)}
+    prototype = {
+        "P": ("noise_probes", int),
+        "V": ("noise_scale", float),
+        "X": ("split_weights", bool),
+        "W": ("noise_ramp", bool),
+    }
     for token, (key, kind) in prototype.items():
         if token in tokens:
             if "N" not in tokens:
@@ -277,7 +282,7 @@ def figure(curves: dict[str, list[dict[str, np.ndarray]]], out: Path) -> None:
 
     def extras(variant: str) -> str:
         algo = parse_variant(variant)[0]
-        return "_".join(t for t in variant[len(algo) + 1 :].split("_") if t[0] in "ASDERGMCNPVXZQ")
+        return "_".join(t for t in variant[len(algo) + 1 :].split("_") if t[0] in "ASDERGMCNPVWXZQ")
 
     # Panels: per algorithm, the K sweep for each J; the reuse sweep with its L = 0 baseline; other settings.
     panels: dict[tuple[str, str], list[tuple[str, str]]] = {}

@@ -183,6 +183,24 @@ def test_noise_probes_count_their_steps_and_split_the_update():
         _prototype("vbppe_J4_K2_R0_Gnone_C_N_P2", 1)
 
 
+def test_noise_ramp_grows_the_factor_over_the_run():
+    from benchmarks._runs import EachIteration
+    from benchmarks.sample_efficiency import variant_class, variant_kwargs
+    from sb3_vbppe.envs import make_vec_pendulum
+
+    variant = "vbppe_J4_K1_R0_Gnone_C_N_P2_V0.5_W"
+    model = variant_class(variant)("MlpPolicy", make_vec_pendulum(4, seed=3), seed=3, **variant_kwargs(variant))
+    seen = []
+
+    def record(m):
+        noise = sum(ss for ss, _ in m.noise_ring) / sum(dof for _, dof in m.noise_ring)
+        seen.append(m.last_iteration.v_tilde[0] / (0.5 * noise))
+
+    steps = 200 * (4 + 2)
+    model.learn(4 * steps, callback=EachIteration(record))
+    assert seen == pytest.approx([0.25, 0.5, 0.75, 1.0])  # num_timesteps / total_timesteps after each iteration
+
+
 def th_tensor(x):
     import torch as th
 
