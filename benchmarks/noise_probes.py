@@ -32,7 +32,6 @@ state: these models are not for saving or resuming.
 from __future__ import annotations
 
 import math
-import time
 from collections import deque
 from typing import Any
 
@@ -42,11 +41,11 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_vbppe import VBPPE
 from sb3_vbppe.common.base import ENV_SEED_HIGH, _TrainingSink
-from sb3_vbppe.common.record import IterationRecord
-from sb3_vbppe.common.reward_models import pooled_noise_variance
+from sb3_vbppe.common.reuse import WeightedSamples
+from sb3_vbppe.common.reward_models import RewardEstimate, pooled_noise_variance
 from sb3_vbppe.common.temperature import solve_temperature
 from sb3_vbppe.envs import make_vec_pendulum
-from sb3_vbppe.rollout.engine import run_vec_env
+from sb3_vbppe.rollout.engine import PopulationResult, run_vec_env
 
 #: Iterations the noise variance is pooled over: with 4 probes, 30 degrees of freedom.
 NOISE_POOL = 10
@@ -83,88 +82,59 @@ class NoiseProbeVBPPE(VBPPE):
         if self.noise_probes == 1 or (self.noise_probes and self.n_eval_episodes != 1):
             raise ValueError(f"noise_probes must be 0 or >= 2, with n_eval_episodes=1; got {noise_probes}")
         self.noise_ring: deque[tuple[float, int]] = deque(maxlen=NOISE_POOL)
+        self._r_tilde = np.zeros(0)
         self.probe_env: Any = None
-        if self.noise_probes and probe_env is None:
-            self.probe_env = make_vec_pendulum(self.noise_probes, seed=0)
-        elif self.noise_probes:
+        if self.noise_probes:
             from stable_baselines3.common.env_util import make_vec_env
 
-            self.probe_env = make_vec_env(probe_env, n_envs=self.noise_probes, seed=0)
+            n = self.noise_probes
+            self.probe_env = make_vec_pendulum(n, seed=0) if probe_env is None else make_vec_env(probe_env, n_envs=n, seed=0)
 
-    def _noise_sums(self, fitness: np.ndarray, theta: th.Tensor, callback: BaseCallback, generator: th.Generator) -> bool:
-        """Add this iteration's noise sum of squares and degrees of freedom to the ring; False if training stopped."""
+    def _evaluate(self, theta: th.Tensor, env_seed: int, callback: BaseCallback) -> PopulationResult | None:
+        """The iteration's episodes, then the probes: this iteration's noise sum of squares and dof go into the ring."""
+        result = super()._evaluate(theta, env_seed, callback)
+        if result is None:
+            return None
+        fitness = self._fitness(result.returns, result.lengths)
         crn = self.common_random_numbers
         if self.probe_env is not None:
             m = self.noise_probes
-            probe_seed = int(th.randint(0, ENV_SEED_HIGH, (1,), generator=generator))
-            probe = run_vec_env(
-                self.policy,
-                self.probe_env,
-                theta[:m].to(th.float32).numpy(),
-                1,
-                probe_seed,
-                _TrainingSink(self, callback),
-                common_random_numbers=True,
-            )
+            probe_seed = int(th.randint(0, ENV_SEED_HIGH, (1,), generator=self.rng.generator))
+            candidates = theta[:m].to(th.float32).numpy()
+            probe = run_vec_env(self.policy, self.probe_env, candidates, 1, probe_seed, _TrainingSink(self, callback), True)
             if probe is None:
-                return False
+                return None
             table = np.column_stack([fitness[:m, 0], self._fitness(probe.returns, probe.lengths)[:, 0]])
             self.noise_ring.append((pooled_noise_variance(table, True) * (m - 1), m - 1))
         elif fitness.shape[1] >= 2:
             n, k = fitness.shape
             dof = (n - 1) * (k - 1) if crn else n * (k - 1)
             self.noise_ring.append((pooled_noise_variance(fitness, crn) * dof, dof))
-        return True
+        return result
 
-    def _iterate(self, callback: BaseCallback) -> bool:
-        start = time.perf_counter()
-        generator = self.rng.generator
-        theta = self.search_distribution.sample(self.population_size, generator, mirrored=self.mirrored_sampling)
-        log_prob = self.search_distribution.log_prob(theta).numpy()
-        env_seed = int(th.randint(0, ENV_SEED_HIGH, (1,), generator=generator))
-        callback.on_rollout_start()
-        result = self._evaluate(theta, env_seed, callback)
-        if result is None:
-            return False
-        self._check_returns(result.returns)
-        fitness = self._fitness(result.returns, result.lengths)
-        if not self._noise_sums(fitness, theta, callback, generator):
-            return False
-        callback.on_rollout_end()
-        r_tilde = fitness.mean(axis=1)
+    def _estimate_rewards(self, theta: np.ndarray, fitness: np.ndarray) -> RewardEstimate:
+        """Each candidate's own mean fitness, and ``v_tilde`` the (tempered, maybe ramped) pooled noise variance."""
+        r_tilde = np.asarray(fitness, dtype=np.float64).mean(axis=1)
         dof = sum(d for _, d in self.noise_ring)
         noise = sum(s for s, _ in self.noise_ring) / dof if dof else 0.0
         scale = self.noise_scale
         if self.noise_ramp:
             scale *= min(1.0, self.num_timesteps / max(self._total_timesteps, 1))
+        self._r_tilde = r_tilde
         v_tilde = np.full_like(r_tilde, scale * noise / self.n_eval_episodes)
+        return RewardEstimate(r_tilde, v_tilde, None, {"noise_std": math.sqrt(noise)})
 
-        def solve(v: np.ndarray) -> Any:
-            return solve_temperature(r_tilde, v, log_prob, self.alpha_, self.kl_bound, self.ess_bound, None)
-
-        solution = solve(v_tilde)
+    def _update_search_distribution(self, weighted: WeightedSamples) -> None:
+        """Eq. 6 with the noise weights; with ``split_weights`` the location then comes from the ``v_tilde = 0`` solve."""
+        if not self.split_weights:
+            super()._update_search_distribution(weighted)
+            return
         distribution = self.search_distribution
-        distribution.update(theta.numpy(), self.population_size * solution.weights)
-        if self.split_weights:
-            scale = distribution.scale.numpy().copy()
-            solution = solve(np.zeros_like(v_tilde))
-            distribution.update(theta.numpy(), self.population_size * solution.weights)
-            distribution._set(float(distribution.df), distribution.loc.numpy(), scale)
-        self._draw_acting_ensemble(generator)
-        self._n_updates += 1
-        self._last_iteration = IterationRecord(
-            iteration=self._n_updates,
-            num_timesteps=self.num_timesteps,
-            theta=theta.numpy(),
-            returns=result.returns,
-            lengths=result.lengths,
-            r_tilde=r_tilde,
-            v_tilde=v_tilde,
-            solution=solution,
-            n_reused=0,
-            reward_fallback=None,
-            reward_diagnostics={"noise_std": math.sqrt(noise)},
-            rollout_seconds=0.0,
-            update_seconds=time.perf_counter() - start,
+        log_prob = distribution.log_prob(th.as_tensor(weighted.theta)).numpy()  # before the update, as the solve's
+        zero = solve_temperature(
+            self._r_tilde, np.zeros_like(self._r_tilde), log_prob, self.alpha_, self.kl_bound, self.ess_bound, None
         )
-        return True
+        super()._update_search_distribution(weighted)
+        scale = distribution.scale.numpy().copy()
+        distribution.update(weighted.theta, self.population_size * zero.weights)
+        distribution._set(float(distribution.df), distribution.loc.numpy(), scale)

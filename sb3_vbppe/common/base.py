@@ -62,7 +62,7 @@ from sb3_vbppe.common.policies import (
     check_spaces,
 )
 from sb3_vbppe.common.record import IterationRecord, notify_iteration_end
-from sb3_vbppe.common.reuse import ReuseBuffer, weigh_samples
+from sb3_vbppe.common.reuse import ReuseBuffer, WeightedSamples, weigh_samples
 from sb3_vbppe.common.reward_models import RewardEstimate
 from sb3_vbppe.common.temperature import solve_temperature
 from sb3_vbppe.common.validation import check_int, check_real
@@ -502,7 +502,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         )
         solution = weighted.solution
         # Line 13: update p(theta) with w = J * w_tilde (eq. 6), then draw the acting ensemble.
-        self.search_distribution.update(weighted.theta, self.population_size * solution.weights)
+        self._update_search_distribution(weighted)
         self._draw_acting_ensemble(generator)
         # After the iteration, not during it: all its candidates saw the same normalisation.
         if self.policy.obs_normalizer is not None and result.obs_moments is not None:
@@ -525,6 +525,10 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             update_seconds=time.perf_counter() - start - rollout_seconds,
         )
         return True
+
+    def _update_search_distribution(self, weighted: WeightedSamples) -> None:
+        """Algorithm 1, line 13: refit the search distribution to the weighted samples, ``w = J * w_tilde`` (eq. 6)."""
+        self.search_distribution.update(weighted.theta, self.population_size * weighted.solution.weights)
 
     def _evaluate(self, theta: th.Tensor, env_seed: int, callback: BaseCallback) -> PopulationResult | None:
         """The iteration's episodes on the attached evaluator (default: the in-process engine on the model's env)."""
