@@ -183,22 +183,40 @@ def test_noise_probes_count_their_steps_and_split_the_update():
         _prototype("vbppe_J4_K2_R0_Gnone_C_N_P2", 1)
 
 
-def test_noise_ramp_grows_the_factor_over_the_run():
+def _per_iteration(variant: str, seed: int, iterations: int, measure) -> list:
+    """Train the prototype ``variant`` (J + 2 probes of Pendulum's 200 steps) and ``measure(model, pooled noise)``."""
     from benchmarks._runs import EachIteration
-    from benchmarks.sample_efficiency import variant_class, variant_kwargs
+    from benchmarks.sample_efficiency import parse_variant, variant_class, variant_kwargs
     from sb3_vbppe.envs import make_vec_pendulum
 
-    variant = "vbppe_J4_K1_R0_Gnone_C_N_P2_V0.5_W"
-    model = variant_class(variant)("MlpPolicy", make_vec_pendulum(4, seed=3), seed=3, **variant_kwargs(variant))
+    population = parse_variant(variant)[1]
+    kwargs = variant_kwargs(variant)
+    model = variant_class(variant)("MlpPolicy", make_vec_pendulum(population, seed=seed), seed=seed, **kwargs)
     seen = []
 
     def record(m):
-        noise = sum(ss for ss, _ in m.noise_ring) / sum(dof for _, dof in m.noise_ring)
-        seen.append(m.last_iteration.v_tilde[0] / (0.5 * noise))
+        seen.append(measure(m, sum(ss for ss, _ in m.noise_ring) / sum(dof for _, dof in m.noise_ring)))
 
-    steps = 200 * (4 + 2)
-    model.learn(4 * steps, callback=EachIteration(record))
+    model.learn(iterations * 200 * (population + 2), callback=EachIteration(record))
+    return seen
+
+
+def test_noise_ramp_grows_the_factor_over_the_run():
+    variant = "vbppe_J4_K1_R0_Gnone_C_N_P2_V0.5_W"
+    seen = _per_iteration(variant, 3, 4, lambda m, noise: m.last_iteration.v_tilde[0] / (0.5 * noise))
     assert seen == pytest.approx([0.25, 0.5, 0.75, 1.0])  # num_timesteps / total_timesteps after each iteration
+
+
+def test_noise_snr_sets_the_factor_by_the_noise_share_of_the_spread():
+    def measure(m, noise):
+        last = m.last_iteration
+        share = min(1.0, noise / float(np.var(last.r_tilde, ddof=1)))
+        return last.v_tilde, 0.5 * share * noise, last.reward_diagnostics["noise_factor"]
+
+    seen = _per_iteration("vbppe_J6_K1_R0_Gnone_C_N_P2_V0.5_Y", 4, 3, measure)
+    assert len(seen) == 3
+    for v_tilde, expected, factor in seen:
+        assert np.allclose(v_tilde, expected) and 0 < factor <= 0.5
 
 
 def th_tensor(x):
@@ -417,3 +435,35 @@ def test_mujoco_prototype_variant_probes_its_own_task():
     model.learn(2 * 1000 * (model.population_size + model.noise_probes))  # Swimmer: 1000-step episodes
     assert model.num_timesteps == 2 * 1000 * (model.population_size + 4) and len(model.noise_ring) == 2
     assert model.last_iteration.v_tilde[0] > 0
+
+
+def test_pendulum_search_smoke(tmp_path):
+    """Two trials of one seed: the first is the enqueued setting, both are scored, and a rerun reuses the study."""
+    from benchmarks.pendulum_search import BEST_SO_FAR, score, variant
+
+    args = ["benchmarks.pendulum_search", "--trials", "2", "--seeds", "1", "--budget", "30000", "--workers", "1"]
+    args += ["--output", str(tmp_path)]
+    run(*args)
+    rows = [line for line in (tmp_path / "study.md").read_text().splitlines() if line.startswith("| ") and "`" in line]
+    assert len(rows) == 2 and any(f"`{variant(BEST_SO_FAR)}`" in row for row in rows)
+    run(*args)  # resumes: nothing left to do
+    assert len([line for line in (tmp_path / "study.md").read_text().splitlines() if "`vbppe_" in line]) == 2
+    assert score([-150.0, -250.0]) == pytest.approx(0.5 - 0.02)
+
+
+def test_thin_keeps_the_evaluation_rows_of_archived_curves(tmp_path):
+    from benchmarks._runs import load_curves, pack, thin
+
+    (tmp_path / "curves").mkdir()
+    text = "iteration,timesteps,u_star\n1,10,\n2,20,-150.5\n3,30,\n4,40,-120.0\n"
+    (tmp_path / "curves" / "v_seed0.csv").write_text(text)
+    (tmp_path / "run.log").write_text("a log\n")
+    pack(tmp_path)
+    assert thin(tmp_path) == 1
+    curve = load_curves(tmp_path)["v"][0]
+    np.testing.assert_array_equal(curve["iteration"], [2, 4])
+    np.testing.assert_array_equal(curve["u_star"], [-150.5, -120.0])
+    import tarfile
+
+    with tarfile.open(tmp_path / "runs.tar.xz") as archive:
+        assert archive.extractfile("run.log").read() == b"a log\n"

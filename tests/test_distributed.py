@@ -146,6 +146,21 @@ def test_regression_mirrored_and_common_random_numbers_same_for_any_layout(two_w
         assert th.equal(value, model.reward_buffer.state_dict()[key]), key
 
 
+def test_noise_probes_same_for_any_layout(two_workers, other_layouts):
+    """The probes are rows of the iteration's request with their own seeds: one run whatever the layout."""
+    noise = dict(kernel="independent", noise_probes=2, noise_pool=2, noise_scale=0.5)
+    options = dict(SMALL, n_eval_episodes=1, reward_model="regression", reward_model_kwargs=noise, common_random_numbers=True)
+    steps = 3 * (4 + 2) * 200  # three iterations of J = 4 candidates and 2 probes
+    reference = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **options).learn(steps, log_interval=None)
+    assert reference.n_iterations == 3 and reference.num_timesteps == steps
+    assert reference.last_iteration.v_tilde[0] > 0
+    model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=other_layouts["three_chunked"], **options)
+    model.learn(steps, log_interval=None)
+    assert_same_state(reference, model)
+    for key, value in reference.noise_buffer.state_dict().items():
+        assert th.equal(value, model.noise_buffer.state_dict()[key]), key
+
+
 def test_observation_normalisation_same_for_any_layout():
     """Workers return per-job observation sums: the normaliser, hence the run, is the same for any layout."""
     models = []

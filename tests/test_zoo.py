@@ -209,6 +209,10 @@ def test_samplers_give_valid_constructor_kwargs(algo, n_envs):
             assert set(trial.params) == common | {"reward_model", "n_eval_episodes"}
         else:
             regression = {"reward_model", "regression_eval_episodes", "reward_history", "regression_kernel"}
+            if trial.params["regression_kernel"] == "independent":
+                regression |= {"noise_scale", "noise_pool"}
+                if trial.params["regression_eval_episodes"] == 1:
+                    regression |= {"noise_probes"}
             assert set(trial.params) == common | regression
 
 
@@ -255,7 +259,7 @@ def test_vbppe_sampler_regression_corners_construct():
     from sb3_vbppe.zoo import samplers
 
     env = make_vec_env("Pendulum-v1", n_envs=2)
-    for end, kernel in [(0, "rbf"), (1, "linear"), (1, "independent"), (0, "none")]:
+    for end, kernel in [(0, "rbf"), (1, "linear"), (1, "independent"), (0, "independent"), (0, "none")]:
         params = {
             "reward_model": "regression",
             "population_size": samplers.POPULATION_SIZE_RANGE[end] + 1,
@@ -269,8 +273,13 @@ def test_vbppe_sampler_regression_corners_construct():
             "reward_history": samplers.REWARD_HISTORY_RANGE[end],
             "regression_kernel": kernel,
         }
-        kwargs = SAMPLERS["vbppe"](optuna.trial.FixedTrial(params), 1, 16, {})
-        assert kwargs["reward_model_kwargs"] == {"kernel": kernel} and kwargs["population_size"] % 2 == 0
+        noise = {}
+        if kernel == "independent":
+            noise = dict(noise_scale=samplers.NOISE_SCALE_RANGE[end], noise_pool=samplers.NOISE_POOL_RANGE[end])
+            if end == 0:  # K = 1: the most probes
+                noise["noise_probes"] = max(samplers.NOISE_PROBES)
+        kwargs = SAMPLERS["vbppe"](optuna.trial.FixedTrial(params | noise), 1, 16, {})
+        assert kwargs["reward_model_kwargs"] == {"kernel": kernel, **noise} and kwargs["population_size"] % 2 == 0
         model = ZOO_ALGOS["vbppe"](env=env, **kwargs)
         assert model.reward_model == "regression" and model.n_eval_episodes == params["regression_eval_episodes"]
 

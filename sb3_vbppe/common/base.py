@@ -289,11 +289,15 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
                 f"mirrored_sampling draws the candidates in pairs: population_size must be even, got {self.population_size}"
             )
 
+    def _episodes_per_iteration(self) -> tuple[int, str]:
+        """The episodes an iteration runs, and how they are counted (for the messages about ``n_envs``)."""
+        return int(self.population_size) * int(self.n_eval_episodes), "population_size * n_eval_episodes"
+
     def _check_n_envs(self, env: VecEnv) -> None:
-        n_jobs = int(self.population_size) * int(self.n_eval_episodes)
+        n_jobs, counted = self._episodes_per_iteration()
         if env.num_envs > n_jobs:
             raise ValueError(
-                f"the VecEnv has {env.num_envs} envs but an iteration runs only population_size * n_eval_episodes = "
+                f"the VecEnv has {env.num_envs} envs but an iteration runs only {counted} = "
                 f"{n_jobs} episodes; use n_envs <= {n_jobs}"
             )
 
@@ -390,10 +394,10 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             raise ValueError("common_random_numbers needs an evaluator of the current interface (request, sink)")
         if self.env is None or self.evaluator is not None:
             return
-        n_jobs = int(self.population_size) * int(self.n_eval_episodes)
+        n_jobs, counted = self._episodes_per_iteration()
         if self.env.num_envs != n_jobs:
             raise ValueError(
-                f"common_random_numbers in process needs n_envs = population_size * n_eval_episodes = {n_jobs} (every "
+                f"common_random_numbers in process needs n_envs = {counted} = {n_jobs} (every "
                 f"episode from the iteration's seeded reset), got n_envs={self.env.num_envs}; or use a RayEvaluator"
             )
 
@@ -530,9 +534,18 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         """Algorithm 1, line 13: refit the search distribution to the weighted samples, ``w = J * w_tilde`` (eq. 6)."""
         self.search_distribution.update(weighted.theta, self.population_size * weighted.solution.weights)
 
-    def _evaluate(self, theta: th.Tensor, env_seed: int, callback: BaseCallback) -> PopulationResult | None:
-        """The iteration's episodes on the attached evaluator (default: the in-process engine on the model's env)."""
+    def _evaluate(
+        self, theta: th.Tensor, env_seed: int, callback: BaseCallback, state_offsets: np.ndarray | None = None
+    ) -> PopulationResult | None:
+        """
+        The iteration's episodes on the attached evaluator (default: the in-process engine on the model's env).
+
+        :param state_offsets: with common random numbers, per row of ``theta``, the shift of its ``K`` seeds
+            (:func:`~sb3_vbppe.rollout.engine.job_seeds`)
+        """
         evaluator = _IN_PROCESS if self.evaluator is None else self.evaluator
+        if self._legacy_evaluator and state_offsets is not None:
+            raise ValueError("this option needs an evaluator of the current interface (request, sink)")
         if self._legacy_evaluator:  # the 0.2.0 interface: the algorithm itself and float32 candidates on its device
             candidates = theta.to(device=self.device, dtype=th.float32)
             return evaluator.evaluate(self, candidates, self.n_eval_episodes, callback, env_seed)  # type: ignore[call-arg, arg-type]
@@ -543,6 +556,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             env_seed=env_seed,
             env=self.env,
             common_random_numbers=self.common_random_numbers,
+            state_offsets=state_offsets,
         )
         return evaluator.evaluate(request, _TrainingSink(self, callback))
 
@@ -640,13 +654,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         data = check_model_file(raw, name, cls.__name__, VERSION, custom_objects)
         ensemble_size = kwargs.pop("ensemble_size", None)
         evaluator = kwargs.pop("evaluator", None)
-        for key, default in cls._fixed_at_load.items():
-            saved = data.get(key, default)
-            if key in kwargs and kwargs[key] != saved:
-                raise ValueError(
-                    f"{key} cannot change at load time (saved: {saved!r}, asked: {kwargs[key]!r}): the data it keeps "
-                    "is part of the saved search state"
-                )
+        cls._check_load_overrides(data, kwargs)
         try:
             model = super().load(io.BytesIO(raw), env, device, custom_objects, print_system_info, force_reset, **kwargs)
         except (KeyError, AttributeError, RuntimeError, AssertionError) as error:  # checked above: rarely reached
@@ -657,6 +665,17 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             model.set_ensemble_size(ensemble_size)
         model.set_evaluator(evaluator)
         return model
+
+    @classmethod
+    def _check_load_overrides(cls, data: dict[str, Any], kwargs: dict[str, Any]) -> None:
+        """Refuse to change at load time what sizes the saved search state (:attr:`_fixed_at_load`)."""
+        for key, default in cls._fixed_at_load.items():
+            saved = data.get(key, default)
+            if key in kwargs and kwargs[key] != saved:
+                raise ValueError(
+                    f"{key} cannot change at load time (saved: {saved!r}, asked: {kwargs[key]!r}): the data it keeps "
+                    "is part of the saved search state"
+                )
 
     # --- the SB3 training loop --------------------------------------------------------------------------------------
 

@@ -48,17 +48,31 @@ class PopulationResult:
     obs_moments: ObservationMoments | None = None
 
 
-def job_seeds(env_seed: int, n_jobs: int, common_episodes: int | None = None) -> np.ndarray:
+def job_seeds(
+    env_seed: int, n_jobs: int, common_episodes: int | None = None, state_offsets: np.ndarray | None = None
+) -> np.ndarray:
     """
     The reset seed of every job of an iteration: ``(env_seed + q) mod 2**31`` for job ``q``, as SB3's VecEnvs seed env
     ``i`` with ``seed + i``. The iteration's ``env_seed`` is drawn from the model's generator, so the seeds are too.
 
     With common random numbers (``common_episodes=K``) every candidate gets the same ``K`` seeds: job ``q`` (episode
-    ``q % K``) starts from ``(env_seed + q % K) mod 2**31``.
+    ``q % K``) starts from ``(env_seed + q % K) mod 2**31``. ``state_offsets`` (one per candidate, common random
+    numbers only) shifts a candidate's ``K`` seeds: candidates with offset ``K`` start from a second set of ``K``
+    shared states, ``env_seed + K + q % K`` (VBPPE's noise probes).
     """
     jobs = np.arange(n_jobs, dtype=np.int64)
     if common_episodes is not None:
-        jobs %= int(common_episodes)
+        episodes = int(common_episodes)
+        jobs %= episodes
+        if state_offsets is not None:
+            offsets = np.asarray(state_offsets, dtype=np.int64)
+            if offsets.shape != (n_jobs // episodes,):
+                raise ValueError(
+                    f"state_offsets must have one entry per candidate ({n_jobs // episodes}), got {offsets.shape}"
+                )
+            jobs += np.repeat(offsets, episodes)
+    elif state_offsets is not None:
+        raise ValueError("state_offsets apply to common random numbers only (common_episodes=K)")
     return (int(env_seed) + jobs) % JOB_SEED_MODULUS
 
 
@@ -88,6 +102,7 @@ def run_vec_env(
     env_seed: int,
     sink: RolloutSink,
     common_random_numbers: bool = False,
+    state_offsets: np.ndarray | None = None,
 ) -> PopulationResult | None:
     """
     Run ``K = n_episodes`` complete episodes, each from a reset, with each of the ``J`` candidates on ``env``.
@@ -103,6 +118,8 @@ def run_vec_env(
     :param env_seed: seed for the VecEnv's next reset
     :param sink: fed at every VecEnv step
     :param common_random_numbers: all candidates share the ``K`` initial-state seeds
+    :param state_offsets: with ``common_random_numbers``, per candidate, the shift of its ``K`` seeds
+        (:func:`job_seeds`)
     :return: the returns, lengths and observation moments, or ``None`` if the sink's callback stopped training
     """
     n_candidates = candidates.shape[0]
@@ -122,7 +139,9 @@ def run_vec_env(
                 f"common_random_numbers in process needs n_envs = J*K = {n_jobs} (every episode from the iteration's "
                 f"seeded reset), got n_envs={n_envs}; or use an evaluator that seeds each job (RayEvaluator)"
             )
-        seed_each_env(env, job_seeds(env_seed, n_jobs, n_episodes))
+        seed_each_env(env, job_seeds(env_seed, n_jobs, n_episodes, state_offsets))
+    elif state_offsets is not None:
+        raise ValueError("state_offsets apply to common random numbers only")
     obs = env.reset()
     while not scheduler.finished:
         actions = policy.to_env_actions(layout.forward(inputs(obs, scheduler.slot_task)))  # type: ignore[arg-type]

@@ -44,10 +44,17 @@ class PopulationRequest:
     env: VecEnv | None = None
     #: all candidates share the same ``K`` initial-state seeds (:func:`~sb3_vbppe.rollout.engine.job_seeds`)
     common_random_numbers: bool = False
+    #: with common random numbers, per candidate, the shift of its ``K`` seeds (``None``: all 0; candidates with
+    #: offset ``K`` meet a second set of ``K`` shared states: VBPPE's noise probes). An evaluator that seeds each job
+    #: must take the seeds from :meth:`job_seeds`, which applies it; ignoring it would start a probe from its own
+    #: candidate's state, and the measured noise would be 0
+    state_offsets: np.ndarray | None = None
 
     def job_seeds(self) -> np.ndarray:
         """The reset seed of every job, for evaluators that seed each job."""
-        return job_seeds(self.env_seed, self.n_jobs, self.n_episodes if self.common_random_numbers else None)
+        if not self.common_random_numbers:
+            return job_seeds(self.env_seed, self.n_jobs, None, self.state_offsets)
+        return job_seeds(self.env_seed, self.n_jobs, self.n_episodes, self.state_offsets)
 
     @property
     def n_candidates(self) -> int:
@@ -103,4 +110,5 @@ class InProcessEvaluator(Evaluator):
             request.env_seed,
             sink,
             request.common_random_numbers,
+            request.state_offsets,
         )

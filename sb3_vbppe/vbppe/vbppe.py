@@ -10,12 +10,14 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from torch import nn
 
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.common.distributions import DiagonalStudentT, SearchDistribution
+from sb3_vbppe.common.noise_probes import NoiseHistory, noise_dof, noise_sums, probe_state_offsets
 from sb3_vbppe.common.normal_gamma import (
     EQ6_SCALES,
     Eq6Scale,
@@ -30,12 +32,20 @@ from sb3_vbppe.common.reward_models import (
     REWARD_MODELS,
     RewardEstimate,
     RewardHistory,
+    pooled_noise_variance,
     regression_estimate,
 )
-from sb3_vbppe.common.validation import check_int
+from sb3_vbppe.common.validation import check_int, check_real
+from sb3_vbppe.rollout.engine import PopulationResult
 from sb3_vbppe.rollout.evaluator import Evaluator
 
 SelfVBPPE = TypeVar("SelfVBPPE", bound="VBPPE")
+
+#: The keys of ``reward_model_kwargs`` and their defaults (``noise_*``: ``kernel="independent"`` only,
+#: :mod:`sb3_vbppe.common.noise_probes`).
+REWARD_MODEL_OPTIONS: dict[str, Any] = dict(
+    kernel="rbf", iteration_offsets=False, noise_probes=0, noise_scale=1.0, noise_pool=1
+)
 
 
 class VBPPE(ParameterExplorationAlgorithm):
@@ -74,7 +84,12 @@ class VBPPE(ParameterExplorationAlgorithm):
         population, ``K >= 2``, or ``"none"``: each candidate's own mean fitness with ``v_tilde = 0``, the no-smoothing
         ablation) and ``iteration_offsets`` (default ``False``; ``True``: each iteration's fitness gets its own fixed
         offset, so only comparisons within an iteration inform the ``"rbf"`` / ``"linear"`` fit, as common random
-        numbers call for)
+        numbers call for); with ``kernel="independent"`` also ``noise_probes`` (``m``, 0 or >= 2, ``K = 1`` only: the
+        first ``m`` candidates run one more episode each, from a second shared initial state under common random
+        numbers, to measure the noise at ``K = 1``; their steps count; in process ``n_envs = J * K + m`` with common
+        random numbers), ``noise_pool`` (iterations the noise is pooled over, >= 1, default 1: this one) and
+        ``noise_scale`` (``> 0``, default 1: ``v_tilde = noise_scale * sigma**2 / K``), see
+        :mod:`sb3_vbppe.common.noise_probes`
     :param init_std: standard deviation of the initial Gaussian (the paper: 1)
     :param ensemble_size: ``M``, parameter vectors averaged when acting (``u*``); 0: act with the mean parameters
     :param reuse_iterations: ``L``: also weight the last ``L`` iterations' samples by importance sampling (paper
@@ -200,16 +215,63 @@ class VBPPE(ParameterExplorationAlgorithm):
             smooths = kwargs.get("kernel", "rbf") in ("rbf", "linear")
             self.reward_history = DEFAULT_REWARD_HISTORY if smooths else 0
         check_int("reward_history", self.reward_history, low=0)
-        unknown = set(kwargs) - {"kernel", "iteration_offsets"}
+        unknown = set(kwargs) - set(REWARD_MODEL_OPTIONS)
         if unknown:
             raise ValueError(
-                f"reward_model_kwargs has unknown keys {sorted(unknown)}; allowed: ['iteration_offsets', 'kernel']"
+                f"reward_model_kwargs has unknown keys {sorted(unknown)}; allowed: {sorted(REWARD_MODEL_OPTIONS)}"
             )
-        if kwargs.get("kernel", "rbf") not in KERNELS:
+        kernel = kwargs.get("kernel", "rbf")
+        if kernel not in KERNELS:
             raise ValueError(f"reward_model_kwargs['kernel'] must be one of {KERNELS}, got {kwargs['kernel']!r}")
         if not isinstance(kwargs.get("iteration_offsets", False), bool):
             raise TypeError(f"reward_model_kwargs['iteration_offsets'] must be a bool, got {kwargs['iteration_offsets']!r}")
+        noise_keys = sorted({"noise_probes", "noise_scale", "noise_pool"} & set(kwargs))
+        if noise_keys and kernel != "independent":
+            raise ValueError(f"reward_model_kwargs {noise_keys} apply to kernel='independent' only, got kernel={kernel!r}")
+        probes = kwargs.get("noise_probes", 0)
+        check_int("reward_model_kwargs['noise_probes']", probes, low=0)
+        if probes == 1:
+            raise ValueError("reward_model_kwargs['noise_probes'] must be 0 or >= 2 (a noise variance needs two probes)")
+        if probes and self.n_eval_episodes != 1:
+            raise ValueError(
+                f"reward_model_kwargs['noise_probes'] needs n_eval_episodes=1 (with K >= 2 the replicates give the "
+                f"noise), got n_eval_episodes={self.n_eval_episodes}"
+            )
+        if probes and probes > self.population_size:
+            raise ValueError(
+                f"reward_model_kwargs['noise_probes'] must be in [2, population_size={self.population_size}], got {probes}"
+            )
+        check_real("reward_model_kwargs['noise_scale']", kwargs.get("noise_scale", 1.0), low=0.0, low_inclusive=False)
+        check_int("reward_model_kwargs['noise_pool']", kwargs.get("noise_pool", 1), low=1)
         self.reward_model_kwargs = kwargs
+
+    @classmethod
+    def _check_load_overrides(cls, data: dict[str, Any], kwargs: dict[str, Any]) -> None:
+        super()._check_load_overrides(data, kwargs)
+        if "reward_model_kwargs" in kwargs:
+            pool = REWARD_MODEL_OPTIONS["noise_pool"]
+            saved = (data.get("reward_model_kwargs") or {}).get("noise_pool", pool)
+            asked = (kwargs["reward_model_kwargs"] or {}).get("noise_pool", pool)
+            if asked != saved:
+                raise ValueError(
+                    f"reward_model_kwargs['noise_pool'] cannot change at load time (saved: {saved!r}, asked: {asked!r}): "
+                    "the noise it pools is part of the saved search state"
+                )
+
+    def _option(self, key: str) -> Any:
+        """A ``reward_model_kwargs`` option, or its default (:data:`REWARD_MODEL_OPTIONS`)."""
+        return (self.reward_model_kwargs or {}).get(key, REWARD_MODEL_OPTIONS[key])
+
+    @property
+    def _probe_count(self) -> int:
+        """``m``, the probe episodes per iteration (``reward_model_kwargs['noise_probes']``; 0 without)."""
+        return int(self._option("noise_probes")) if self.reward_model == "regression" else 0
+
+    def _episodes_per_iteration(self) -> tuple[int, str]:
+        n_jobs, counted = super()._episodes_per_iteration()
+        if self._probe_count:
+            return n_jobs + self._probe_count, f"{counted} + noise_probes"
+        return n_jobs, counted
 
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -219,6 +281,12 @@ class VBPPE(ParameterExplorationAlgorithm):
             if self.reward_model == "regression" and self.reward_history
             else None
         )
+        #: the pooled noise sums of ``kernel="independent"`` with ``noise_pool > 1``
+        self.noise_buffer: NoiseHistory | None = None
+        if self.reward_model == "regression" and int(self._option("noise_pool")) > 1:
+            self.noise_buffer = NoiseHistory(int(self._option("noise_pool")))
+        #: the probes' ``(m, 2)`` fitness table of the iteration being run (between its evaluation and its estimate)
+        self._probe_table: np.ndarray | None = None
         if self.reward_buffer is not None and self.normalize_observations:
             warnings.warn(
                 "reward_model='regression' with reward_history and normalize_observations: an earlier candidate's "
@@ -228,21 +296,54 @@ class VBPPE(ParameterExplorationAlgorithm):
             )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "reward_buffer"]  # saved with the torch state dicts
+        # The buffers are saved with the torch state dicts; the probe table lives within one iteration.
+        return [*super()._excluded_save_params(), "reward_buffer", "noise_buffer", "_probe_table"]
 
     def _search_state_modules(self) -> dict[str, nn.Module]:
         modules = super()._search_state_modules()
         buffer = getattr(self, "reward_buffer", None)
         if buffer is not None:
             modules["reward_buffer"] = buffer
+        noise = getattr(self, "noise_buffer", None)
+        if noise is not None:
+            modules["noise_buffer"] = noise
         return modules
+
+    def _evaluate(
+        self, theta: th.Tensor, env_seed: int, callback: BaseCallback, state_offsets: np.ndarray | None = None
+    ) -> PopulationResult | None:
+        """The iteration's episodes; with ``noise_probes = m`` also the first ``m`` candidates' probes, in one request."""
+        probes = self._probe_count
+        self._probe_table = None
+        if not probes:
+            return super()._evaluate(theta, env_seed, callback, state_offsets)
+        rows = th.cat([theta, theta[:probes]])
+        offsets = probe_state_offsets(self.population_size, probes, 1) if self.common_random_numbers else None
+        result = super()._evaluate(rows, env_seed, callback, offsets)
+        if result is None:
+            return None
+        n = self.population_size
+        bad = np.flatnonzero(~np.isfinite(result.returns[n:, 0]))
+        if bad.size:
+            raise ValueError(
+                f"the noise probe of candidate {int(bad[0])} in iteration {self._n_updates + 1} returned "
+                f"{float(result.returns[n + bad[0], 0])} ({bad.size} non-finite probe returns in all): such returns "
+                f"cannot be weighted. The model is left as after iteration {self._n_updates} and can be saved; make the "
+                "environment's rewards finite (e.g. clip them in a wrapper) before training on."
+            )
+        fitness = self._fitness(result.returns, result.lengths)[:, 0]
+        self._probe_table = np.column_stack([fitness[:probes], fitness[n:]])
+        return PopulationResult(result.returns[:n], result.lengths[:n], result.obs_moments)
 
     def _estimate_rewards(self, theta: np.ndarray, fitness: np.ndarray) -> RewardEstimate:
         if self.reward_model == "replicates":
             return super()._estimate_rewards(theta, fitness)
         distribution = self.search_distribution
         buffer = self.reward_buffer
-        kernel = (self.reward_model_kwargs or {}).get("kernel", "rbf")
+        kernel = self._option("kernel")
+        noise_options = self._probe_count or self.noise_buffer is not None or self._option("noise_scale") != 1.0
+        if kernel == "independent" and noise_options:
+            return self._independent_estimate(fitness)
         estimate = regression_estimate(
             theta,
             fitness,
@@ -256,6 +357,30 @@ class VBPPE(ParameterExplorationAlgorithm):
         if buffer is not None:
             buffer.add(theta=theta, fitness=np.asarray(fitness, dtype=np.float64).mean(axis=1))
         return estimate
+
+    def _independent_estimate(self, fitness: np.ndarray) -> RewardEstimate:
+        """
+        ``kernel="independent"`` with the noise options (:mod:`sb3_vbppe.common.noise_probes`): each candidate's own mean
+        fitness, ``v_tilde = noise_scale * sigma**2 / K`` with ``sigma**2`` from the replicates or the probes, pooled
+        over ``noise_pool`` iterations.
+        """
+        fitness = np.asarray(fitness, dtype=np.float64)
+        n, k = fitness.shape
+        crn = self.common_random_numbers
+        r_tilde = fitness.mean(axis=1)
+        table = self._probe_table if self._probe_count else fitness
+        if table is None or table.shape[1] < 2 or (crn and table.shape[0] < 2):
+            return RewardEstimate(r_tilde, np.zeros_like(r_tilde), "no_replicates", {"n_points": float(n)})
+        if self.noise_buffer is not None:
+            self.noise_buffer.add(*noise_sums(table, crn))
+            noise, dof = self.noise_buffer.pooled()
+        else:
+            noise, dof = pooled_noise_variance(table, crn), noise_dof(table.shape, crn)
+        if not math.isfinite(noise):
+            return RewardEstimate(r_tilde, np.zeros_like(r_tilde), "non_finite", {"n_points": float(n)})
+        scale = float(self._option("noise_scale"))
+        diagnostics = {"n_points": float(n), "noise_std": math.sqrt(noise), "noise_dof": float(dof)}
+        return RewardEstimate(r_tilde, np.full_like(r_tilde, scale * noise / k), None, diagnostics)
 
     def _make_search_distribution(self, n_params: int) -> SearchDistribution:
         assert isinstance(self.prior, NormalGammaPrior)

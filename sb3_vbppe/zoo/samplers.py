@@ -96,6 +96,13 @@ REWARD_HISTORY_RANGE = (0, 8)
 #: Kernels of the regression: all of them, the two that do not smooth across candidates (``"independent"``, ``"none"``)
 #: included, as they did best on Pendulum (``benchmarks/results/reward_model.md``).
 REGRESSION_KERNELS = ("rbf", "linear", "independent", "none")
+#: With the ``"independent"`` kernel, its noise options (:mod:`sb3_vbppe.common.noise_probes`): the factor on the noise
+#: (``noise_scale``, log-uniform: 3% of it did best on Pendulum, ``benchmarks/results/reward_model.md``, up to the
+#: honest 1), the iterations it is pooled over (``noise_pool``; the Pendulum runs pooled 10), and at ``K = 1`` the probe
+#: episodes per iteration (``noise_probes``, 0: none, so ``v_tilde = 0``; Pendulum's runs used 4).
+NOISE_SCALE_RANGE = (0.01, 1.0)
+NOISE_POOL_RANGE = (1, 10)
+NOISE_PROBES = (0, 2, 4, 8)
 #: ``common_random_numbers`` is not searched: in process it needs ``n_envs = J * K``, which the zoo's ``n_envs`` fixes
 #: before the trial samples ``J`` and ``K``; set it in the hyperparameter file where it applies.
 #: The activation of the hidden layers, not searched: tanh, as in the paper and the shipped entries.
@@ -117,6 +124,9 @@ def convert_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
         params["n_eval_episodes"] = params.pop("regression_eval_episodes")
     if "regression_kernel" in params:
         params["reward_model_kwargs"] = {"kernel": params.pop("regression_kernel")}
+        for key in ("noise_probes", "noise_scale", "noise_pool"):
+            if key in params:
+                params["reward_model_kwargs"][key] = params.pop(key)
     if params.get("mirrored_sampling") and params["population_size"] % 2:
         params["population_size"] += 1
     # The sampled network decides the policy too (it overrides the hyperparameter file's `policy`).
@@ -155,7 +165,7 @@ def sample_vbppe_params(trial: optuna.Trial, n_actions: int, n_envs: int, additi
     :param additional_args: the zoo's extra information (unused)
     :return: ``population_size``, ``n_eval_episodes``, ``kl_bound``, ``ess_fraction``, ``init_std``,
         ``normalize_observations``, ``mirrored_sampling``, ``reward_model`` (with ``"regression"`` also
-        ``reward_history`` and ``reward_model_kwargs``), ``policy_kwargs``
+        ``reward_history`` and ``reward_model_kwargs``, with ``"independent"`` its noise options), ``policy_kwargs``
     """
     reward_model = trial.suggest_categorical("reward_model", list(REWARD_MODELS))
     if reward_model == "replicates":
@@ -166,6 +176,11 @@ def sample_vbppe_params(trial: optuna.Trial, n_actions: int, n_envs: int, additi
     params["regression_eval_episodes"] = trial.suggest_int("regression_eval_episodes", lowest, MAX_EVAL_EPISODES, log=True)
     params["reward_history"] = trial.suggest_int("reward_history", *REWARD_HISTORY_RANGE)
     params["regression_kernel"] = trial.suggest_categorical("regression_kernel", list(REGRESSION_KERNELS))
+    if params["regression_kernel"] == "independent":
+        params["noise_scale"] = trial.suggest_float("noise_scale", *NOISE_SCALE_RANGE, log=True)
+        params["noise_pool"] = trial.suggest_int("noise_pool", *NOISE_POOL_RANGE)
+        if params["regression_eval_episodes"] == 1:
+            params["noise_probes"] = trial.suggest_categorical("noise_probes", list(NOISE_PROBES))  # <= J (>= 16)
     return convert_params({"reward_model": reward_model, **params})
 
 
