@@ -46,6 +46,9 @@ def run_all(jobs: Sequence[Any], run_one: Callable[[Any], str], workers: int) ->
     """Run ``run_one(job)`` for every job in ``workers`` spawned processes, printing each one-line summary."""
     print(f"{len(jobs)} runs to do with {workers} workers", flush=True)
     start = time.time()
+    if not jobs:  # nothing to spawn processes for
+        print("all runs finished in 0 s wall-clock", flush=True)
+        return
     with multiprocessing.get_context("spawn").Pool(workers) as pool:
         for summary in pool.imap_unordered(run_one, jobs):
             print(f"done: {summary}  [{time.time() - start:.0f} s]", flush=True)
@@ -158,15 +161,52 @@ def pack(folder: Path) -> list[str]:
     if not loose:
         return []
     path = folder / ARCHIVE
-    files: dict[str, bytes] = {}
-    if path.exists():
-        with tarfile.open(path, "r:xz") as archive:
-            for member in archive.getmembers():
-                stream = archive.extractfile(member)
-                if stream is not None:
-                    files[member.name] = stream.read()
+    files = _read_archive(path) if path.exists() else {}
     for file in loose:
         files[file.relative_to(folder).as_posix()] = file.read_bytes()
+    _write_archive(path, files)
+    for file in loose:
+        file.unlink()
+    return [file.relative_to(folder).as_posix() for file in loose]
+
+
+def thin(folder: Path, column: str = "u_star") -> int:
+    """
+    Keep only the evaluation rows (a non-empty ``column``) of every curve in ``folder``'s :data:`ARCHIVE`, for folders
+    whose pages cite only the evaluations (e.g. a hyperparameter search's hundreds of runs); returns the curves thinned.
+    """
+    path = folder / ARCHIVE
+    files = _read_archive(path)
+    thinned = 0
+    for name, data in files.items():
+        if not (name.startswith("curves/") and _split_name(Path(name).name)):
+            continue
+        rows = list(csv.DictReader(io.StringIO(data.decode())))
+        if not rows or column not in rows[0]:
+            continue
+        out = io.StringIO()
+        writer = csv.DictWriter(out, fieldnames=list(rows[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(row for row in rows if row[column] != "")
+        files[name] = out.getvalue().encode()
+        thinned += 1
+    _write_archive(path, files)
+    return thinned
+
+
+def _read_archive(path: Path) -> dict[str, bytes]:
+    """Every file of an archive, by name."""
+    files: dict[str, bytes] = {}
+    with tarfile.open(path, "r:xz") as archive:
+        for member in archive.getmembers():
+            stream = archive.extractfile(member)
+            if stream is not None:
+                files[member.name] = stream.read()
+    return files
+
+
+def _write_archive(path: Path, files: dict[str, bytes]) -> None:
+    """Write ``files`` as the archive ``path`` (a temporary file, then a rename), in the order of their names."""
     tmp = path.with_name(path.name + ".tmp")
     with tarfile.open(tmp, "w:xz", preset=9) as archive:
         for name in sorted(files):
@@ -174,17 +214,20 @@ def pack(folder: Path) -> list[str]:
             info.size, info.mode = len(files[name]), 0o644
             archive.addfile(info, io.BytesIO(files[name]))
     tmp.replace(path)
-    for file in loose:
-        file.unlink()
-    return [file.relative_to(folder).as_posix() for file in loose]
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description="Move the per-run files of results folders into their runs.tar.xz.")
-    parser.add_argument("command", choices=["pack"])
+    parser = argparse.ArgumentParser(
+        description="Move the per-run files of results folders into their runs.tar.xz (pack), or keep only the "
+        "evaluation rows of the archived curves (thin)."
+    )
+    parser.add_argument("command", choices=["pack", "thin"])
     parser.add_argument("folders", nargs="+", type=Path)
     args = parser.parse_args()
     for folder in args.folders:
+        if args.command == "thin":
+            print(f"{folder / ARCHIVE}: {thin(folder)} curves thinned to their evaluation rows")
+            continue
         moved = pack(folder)
         print(f"{folder / ARCHIVE}: {len(moved)} files added or replaced")
 

@@ -80,7 +80,12 @@ def _unsmoothed(episodes: int, kernel: str, **extra: Any) -> tuple[str, dict[str
 #: rather than the ESS bound sets it). ``vbppe_k1n``: Pendulum's closest setting to its 2e6-step aim
 #: (``results/reward_model.md``, fifth round): one episode, ``ess_fraction=0.3``, ``kl_bound=1`` and 3% of the noise
 #: variance of four probe episodes per iteration as ``v_tilde`` (the prototype
-#: :class:`benchmarks.noise_probes.NoiseProbeVBPPE`).
+#: :class:`benchmarks.noise_probes.NoiseProbeVBPPE`). ``vbppe_k2_small`` / ``vbppe_k2i_small``: ``vbppe_k2`` /
+#: ``vbppe_k2i`` started as ARS's Hopper entry explores, ``init_std`` :data:`ARS_START_STD` (ARS's ``delta_std``) and
+#: the alive bonus cancelled (``alive_bonus_offset=-1``); ``vbppe_k2i_small_d2`` adds ``kl_bound=2`` (ARS's steps are
+#: about 2.4 of its perturbation's widths long, which ``c1 <= 2`` allows eq. 6's location: ``mujoco_issue23.md``).
+#: The zoo's ARS Hopper entry's ``delta_std``: the width of its perturbations of the linear policy.
+ARS_START_STD = 0.025
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "vbppe_k1": _unsmoothed(1, "none"),
     "vbppe_k2": _unsmoothed(2, "none"),
@@ -88,6 +93,9 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "vbppe_k1s": _unsmoothed(1, "none", ess_fraction=0.2),
     "vbppe_k2s": _unsmoothed(2, "none", ess_fraction=0.3),
     "vbppe_k1n": _unsmoothed(1, "none", ess_fraction=0.3, kl_bound=1.0, noise_probes=4, noise_scale=0.03),
+    "vbppe_k2_small": _unsmoothed(2, "none", init_std=ARS_START_STD, alive_bonus_offset=-1.0),
+    "vbppe_k2i_small": _unsmoothed(2, "independent", init_std=ARS_START_STD, alive_bonus_offset=-1.0),
+    "vbppe_k2i_small_d2": _unsmoothed(2, "independent", init_std=ARS_START_STD, alive_bonus_offset=-1.0, kl_bound=2.0),
 }
 #: Variants trained by the research prototype of ``benchmarks/noise_probes.py`` (its ``probe_env`` is the task).
 PROTOTYPE_VARIANTS = ("vbppe_k1n",)
@@ -124,8 +132,9 @@ def zoo_entry(algo: str, task: str) -> dict[str, Any]:
     if algo in VARIANTS:
         base, overrides = VARIANTS[algo]
         entry = {**zoo_entry(base, task), **overrides}
-        if entry.get("common_random_numbers"):  # in process: one env per episode of an iteration
-            entry["n_envs"] = int(entry["population_size"]) * int(entry["n_eval_episodes"])
+        if entry.get("common_random_numbers"):  # in process: one env per episode of an iteration, probes included
+            probes = int((entry.get("reward_model_kwargs") or {}).get("noise_probes", 0))
+            entry["n_envs"] = int(entry["population_size"]) * int(entry["n_eval_episodes"]) + probes
         return entry
     if algo != "ars":
         from sb3_vbppe.zoo import load_entry

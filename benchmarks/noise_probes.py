@@ -1,7 +1,11 @@
 """
-A research prototype, not a package option: VBPPE at ``K = 1`` with an honest ``v_tilde`` from a few *noise probes*,
-and with *split weights*. Measured on Pendulum by ``benchmarks/sample_efficiency.py`` (variant tokens ``N``, ``P<m>``,
-``V<x>``, ``X``; ``benchmarks/results/reward_model.md``, fifth round). It lost, so it stays here.
+A research prototype: VBPPE at ``K = 1`` with an honest ``v_tilde`` from a few *noise probes*, and with *split
+weights*. Measured on Pendulum by ``benchmarks/sample_efficiency.py`` (variant tokens ``N``, ``P<m>``, ``V<x>``,
+``W``, ``X``, ``Y``; ``benchmarks/results/reward_model.md``, fifth and sixth rounds). The probes and the tempered
+noise are now the package option ``reward_model_kwargs=dict(kernel="independent", noise_probes=m, noise_pool=N,
+noise_scale=x)`` (:mod:`sb3_vbppe.common.noise_probes`, seventh round), which runs the probes as rows of the
+iteration's request instead of on an env of their own; the split weights, the ramp and the share-set factor lost, and
+stay here with the prototype that measured them.
 
 The question it answers: at ``K = 1`` each candidate's own return with ``v_tilde = 0`` learns fastest, but the search
 distribution narrows at every update, also in the coordinates the return ignores (``docs/algorithm.md``, section
@@ -19,7 +23,9 @@ estimate from the candidates' own returns. Here:
 * ``v_tilde = noise_scale * sigma**2 / K`` for every candidate (``noise_scale = 1``: the honest variance; smaller: a
   tempered one, for the trade-off), with ``r_tilde`` each candidate's own mean return. With ``noise_ramp`` the factor
   grows linearly from 0 at the start of ``learn`` to ``noise_scale`` at its ``total_timesteps``: full steps early,
-  the noise's brake late.
+  the noise's brake late. With ``noise_snr`` the factor is ``noise_scale`` times the share of the noise in the
+  candidates' spread, ``min(1, sigma**2 / Var_j(r_tilde))``: near 0 while the candidates differ far more than the noise,
+  1 once their spread is all noise.
 * ``split_weights``: the location follows the weights of the solve with ``v_tilde = 0`` (the full KL step) and the
   scale those of the solve with the noise ``v_tilde`` (eq. 6 run twice, its location from the first, its scale from
   the second): the step is not shrunk, only the narrowing.
@@ -59,6 +65,8 @@ class NoiseProbeVBPPE(VBPPE):
     :param noise_scale: the factor on the pooled noise variance in ``v_tilde``
     :param split_weights: location from the ``v_tilde = 0`` weights, scale from the noise ``v_tilde`` weights
     :param noise_ramp: the factor grows linearly from 0 to ``noise_scale`` over ``learn``'s ``total_timesteps``
+    :param noise_snr: the factor is ``noise_scale`` times the noise's share of the candidates' spread (``min(1, noise
+        variance / variance of r_tilde)``)
     :param probe_env: the probes' env id (a VecEnv of ``m`` envs is made with SB3's ``make_vec_env``); ``None``:
         Pendulum's vectorised env
     :param kwargs: :class:`~sb3_vbppe.VBPPE`'s
@@ -71,6 +79,7 @@ class NoiseProbeVBPPE(VBPPE):
         noise_scale: float = 1.0,
         split_weights: bool = False,
         noise_ramp: bool = False,
+        noise_snr: bool = False,
         probe_env: str | None = None,
         **kwargs: Any,
     ) -> None:
@@ -78,6 +87,7 @@ class NoiseProbeVBPPE(VBPPE):
         self.noise_scale = float(noise_scale)
         self.split_weights = bool(split_weights)
         self.noise_ramp = bool(noise_ramp)
+        self.noise_snr = bool(noise_snr)
         super().__init__(*args, **kwargs)
         if self.noise_probes == 1 or (self.noise_probes and self.n_eval_episodes != 1):
             raise ValueError(f"noise_probes must be 0 or >= 2, with n_eval_episodes=1; got {noise_probes}")
@@ -120,9 +130,12 @@ class NoiseProbeVBPPE(VBPPE):
         scale = self.noise_scale
         if self.noise_ramp:
             scale *= min(1.0, self.num_timesteps / max(self._total_timesteps, 1))
+        spread = float(np.var(r_tilde, ddof=1)) if r_tilde.size > 1 else 0.0
+        if self.noise_snr:
+            scale *= min(1.0, noise / spread) if spread > 0 else 1.0
         self._r_tilde = r_tilde
         v_tilde = np.full_like(r_tilde, scale * noise / self.n_eval_episodes)
-        return RewardEstimate(r_tilde, v_tilde, None, {"noise_std": math.sqrt(noise)})
+        return RewardEstimate(r_tilde, v_tilde, None, {"noise_std": math.sqrt(noise), "noise_factor": scale})
 
     def _update_search_distribution(self, weighted: WeightedSamples) -> None:
         """Eq. 6 with the noise weights; with ``split_weights`` the location then comes from the ``v_tilde = 0`` solve."""

@@ -71,7 +71,10 @@ def variant_kwargs(name: str) -> dict[str, Any]:
     random numbers, ``Z`` observation normalisation (``normalize_observations=True``); e.g.
     ``vbppe_J16_K4_L2_A16_S0.5_D1``, ``vbppe_J26_K1_R4_M_C``. ``N`` makes it the research prototype
     :class:`benchmarks.noise_probes.NoiseProbeVBPPE` (a pooled-noise ``v_tilde``), with ``P<m>`` noise probes,
-    ``V<x>`` the factor on the noise, ``W`` that factor ramped up over the run and ``X`` split weights; ``Q<n>``
+    ``V<x>`` the factor on the noise, ``W`` that factor ramped up over the run, ``Y`` that factor times the noise's
+    share of the candidates' spread and ``X`` split weights; without ``N``, ``Gindependent`` with ``P<m>``, ``V<x>``
+    and ``U<n>`` is the package's option (``reward_model_kwargs`` ``noise_probes``, ``noise_scale``, ``noise_pool``,
+    e.g. ``vbppe_J52_K1_R0_Gindependent_C_E0.3_D1_P4_V0.03_U10``); ``Q<n>``
     makes it the prototype :class:`benchmarks.action_kernel.ActionKernelVBPPE` (the regression's kernel on the
     actions at ``n`` fixed states; with ``R<n>``) (see :func:`variant_class`).
     """
@@ -105,14 +108,28 @@ def variant_kwargs(name: str) -> dict[str, Any]:
     return kwargs
 
 
+#: The package's noise options (``reward_model_kwargs`` of ``kernel="independent"``) by variant token, without ``N``.
+PACKAGE_NOISE_TOKENS = {"P": ("noise_probes", int), "V": ("noise_scale", float), "U": ("noise_pool", int)}
+
+
 def _prototype_kwargs(name: str, tokens: dict[str, str]) -> dict[str, Any]:
-    """The research prototypes' settings of a variant name (tokens ``N``, ``P``, ``V``, ``W``, ``X``, ``Q``)."""
+    """
+    The research prototypes' settings of a variant name (tokens ``N``, ``P``, ``V``, ``W``, ``X``, ``Y``, ``Q``), or,
+    with ``Gindependent`` and no ``N``, the package's noise options (``P<m>`` ``noise_probes``, ``V<x>``
+    ``noise_scale``, ``U<n>`` ``noise_pool``).
+    """
     kwargs: dict[str, Any] = {}
+    if "N" not in tokens and tokens.get("G") == "independent":
+        options = {key: kind(tokens[t]) for t, (key, kind) in PACKAGE_NOISE_TOKENS.items() if t in tokens}
+        if options:
+            kwargs["reward_model_kwargs"] = dict(kernel="independent", **options)
+        tokens = {t: v for t, v in tokens.items() if t not in PACKAGE_NOISE_TOKENS}
     prototype = {
         "P": ("noise_probes", int),
         "V": ("noise_scale", float),
         "X": ("split_weights", bool),
         "W": ("noise_ramp", bool),
+        "Y": ("noise_snr", bool),
     }
     for token, (key, kind) in prototype.items():
         if token in tokens:
@@ -161,7 +178,9 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
     th.set_num_threads(1)
     _, population, episodes, _ = parse_variant(variant)
     algo = variant_class(variant)
-    model = algo("MlpPolicy", make_vec_pendulum(population * episodes, seed=seed), seed=seed, **variant_kwargs(variant))
+    kwargs = variant_kwargs(variant)
+    probes = int(kwargs.get("reward_model_kwargs", {}).get("noise_probes", 0)) if algo.__name__ == "VBPPE" else 0
+    model = algo("MlpPolicy", make_vec_pendulum(population * episodes + probes, seed=seed), seed=seed, **kwargs)
     rows: list[dict[str, Any]] = []
     marks = sorted({*range(eval_every, budget + 1, eval_every), *BUDGETS})
     pending = [m for m in marks if m <= budget]
@@ -350,6 +369,8 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=RESULTS)
     parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
+    if not 1 <= args.eval_every <= args.budget:
+        parser.error(f"--eval-every must be in [1, --budget={args.budget}]; got {args.eval_every}")
     out = args.output
     out.mkdir(parents=True, exist_ok=True)
     if not args.report_only:
