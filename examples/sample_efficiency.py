@@ -7,9 +7,27 @@ from sb3_vbppe.envs import make_vec_pendulum
 model = VBPPE("MlpPolicy", make_vec_pendulum(26 * 13, seed=0), n_eval_episodes=13, seed=0)
 model.learn(total_timesteps=27_040_000)
 
-# One episode per candidate, a population of 52, each scored by its own return, with common random numbers (every
-# candidate starts from the same initial state) and a larger step (ess_fraction 0.3: the KL bound, not the ESS bound,
-# sets it): the best setting over 6e6 steps in reward_model.md (all 10 seeds at or above -200 from about 3e6-5e6 on)
+# One episode per candidate, a population of 52, with common random numbers (every candidate starts from the same
+# initial state), a larger step (ess_fraction 0.3, kl_bound 1) and v_tilde = 3% of the noise variance that 4 probe
+# episodes per iteration measure (pooled over 10 iterations): the best setting over 1e7 steps in reward_model.md
+# (seventh round: all 10 evaluation seeds at or above -200 to the end, 7 of 10 there at 2e6)
+probed = VBPPE(
+    "MlpPolicy",
+    make_vec_pendulum(52 + 4, seed=0),  # common random numbers in process: one env per episode, the probes' too
+    population_size=52,
+    n_eval_episodes=1,
+    ess_fraction=0.3,
+    kl_bound=1.0,
+    reward_model="regression",
+    reward_history=0,
+    reward_model_kwargs=dict(kernel="independent", noise_probes=4, noise_pool=10, noise_scale=0.03),
+    common_random_numbers=True,
+    seed=0,
+)
+probed.learn(total_timesteps=10_000_000)
+
+# The same without the noise (each candidate scored by its own return, v_tilde = 0) and the paper's KL bound: as good
+# over 6e6 steps (all 10 seeds at or above -200 from about 3e6-5e6 on), narrowing on noise over longer runs
 steady = VBPPE(
     "MlpPolicy",
     make_vec_pendulum(52, seed=0),  # common random numbers in process: one env per episode of an iteration
