@@ -179,7 +179,7 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
     _, population, episodes, _ = parse_variant(variant)
     algo = variant_class(variant)
     kwargs = variant_kwargs(variant)
-    probes = int(kwargs.get("reward_model_kwargs", {}).get("noise_probes", 0)) if algo.__name__ == "VBPPE" else 0
+    probes = int(kwargs.get("reward_model_kwargs", {}).get("noise_probes", 0))  # the package's probes need their envs
     model = algo("MlpPolicy", make_vec_pendulum(population * episodes + probes, seed=seed), seed=seed, **kwargs)
     rows: list[dict[str, Any]] = []
     marks = sorted({*range(eval_every, budget + 1, eval_every), *BUDGETS})

@@ -131,11 +131,12 @@ def test_shifted_or_scaled_fitness_moves_the_estimate_with_it():
     model = probe_model()
     rng = np.random.default_rng(1)
     fitness, table = rng.normal(size=(J, 1)) * 100, rng.normal(size=(M, 2)) * 100
+    theta = np.zeros((J, model.policy.n_params))
     model._probe_table = table
-    base = model._independent_estimate(fitness)
+    base = model._estimate_rewards(theta, fitness)
     model.noise_buffer = NoiseHistory(3)  # as fresh as the first
     model._probe_table = 3.0 * table - 500.0
-    moved = model._independent_estimate(3.0 * fitness - 500.0)
+    moved = model._estimate_rewards(theta, 3.0 * fitness - 500.0)
     np.testing.assert_allclose(moved.r_tilde, 3.0 * base.r_tilde - 500.0)
     np.testing.assert_allclose(moved.v_tilde, 9.0 * base.v_tilde)
 

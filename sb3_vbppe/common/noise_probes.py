@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 import torch as th
 
-from sb3_vbppe.common.reward_models import pooled_noise_variance
+from sb3_vbppe.common.reward_models import noise_dof, pooled_noise_variance
 from sb3_vbppe.common.ring import IterationRing
 
 
@@ -41,17 +41,11 @@ def probe_state_offsets(population_size: int, noise_probes: int, n_episodes: int
     return np.r_[np.zeros(population_size, dtype=np.int64), np.full(noise_probes, n_episodes, dtype=np.int64)]
 
 
-def noise_dof(shape: tuple[int, ...], common_episodes: bool) -> int:
-    """
-    The degrees of freedom of the noise of an ``(n, k)`` fitness table: ``(n - 1)(k - 1)`` under common random numbers
-    (the two-way residual), else ``n (k - 1)`` (within each row).
-    """
-    n, k = shape
-    return (n - 1) * (k - 1) if common_episodes else n * (k - 1)
-
-
 def noise_sums(table: np.ndarray, common_episodes: bool) -> tuple[float, int]:
-    """The noise sum of squares and its degrees of freedom (:func:`noise_dof`) of one ``(n, k)`` table (``k >= 2``)."""
+    """
+    The noise sum of squares and its degrees of freedom
+    (:func:`~sb3_vbppe.common.reward_models.noise_dof`) of one ``(n, k)`` table (``k >= 2``).
+    """
     dof = noise_dof(np.shape(table), common_episodes)
     return pooled_noise_variance(table, common_episodes) * dof, dof
 

@@ -232,12 +232,19 @@ def pooled_noise_variance(fitness: np.ndarray, common_episodes: bool = False) ->
     :param common_episodes: whether episode ``k`` of every candidate shares its initial state
     """
     fitness = np.asarray(fitness, dtype=np.float64)
-    n_candidates, replicates = fitness.shape
     residual = fitness - fitness.mean(axis=1, keepdims=True)
     if common_episodes:
         residual = residual - residual.mean(axis=0, keepdims=True)
-        return float(np.sum(residual**2)) / ((n_candidates - 1) * (replicates - 1))
-    return float(np.sum(residual**2)) / (n_candidates * (replicates - 1))
+    return float(np.sum(residual**2)) / noise_dof(fitness.shape, common_episodes)
+
+
+def noise_dof(shape: tuple[int, ...], common_episodes: bool = False) -> int:
+    """
+    The degrees of freedom of :func:`pooled_noise_variance` for a ``(J, K)`` table: ``(J - 1)(K - 1)`` under common
+    random numbers (the two-way residual), else ``J (K - 1)`` (within each candidate).
+    """
+    n_candidates, replicates = shape
+    return (n_candidates - 1) * (replicates - 1) if common_episodes else n_candidates * (replicates - 1)
 
 
 def _fallback(name: str, mean_fitness: np.ndarray, n_points: int) -> RewardEstimate:
@@ -254,6 +261,8 @@ def regression_estimate(
     kernel: Kernel = "rbf",
     common_episodes: bool = False,
     iteration_offsets: bool = False,
+    noise: tuple[float, int] | None = None,
+    noise_scale: float = 1.0,
 ) -> RewardEstimate:
     """
     ``(r_tilde, v_tilde)`` of this iteration's candidates by the Bayesian reward regression (see the module docstring).
@@ -272,6 +281,10 @@ def regression_estimate(
         whose effect on the return is the same for all of them and differs between iterations; without offsets, the
         regression reads that difference as noise (or as signal). The history then has ``len(old_fitness) / J`` whole
         iterations of ``J = len(theta)`` rows each.
+    :param noise: (``"independent"``) the noise variance of one episode and its degrees of freedom when they come from
+        elsewhere than this iteration's replicates (noise probes, or pooled over iterations:
+        :mod:`sb3_vbppe.common.noise_probes`); ``None``: :func:`pooled_noise_variance` of ``fitness``
+    :param noise_scale: (``"independent"``) the factor on the noise in ``v_tilde = noise_scale * sigma**2 / K``
     """
     fitness = np.asarray(fitness, dtype=np.float64)
     mean_fitness = fitness.mean(axis=1)
@@ -287,16 +300,18 @@ def regression_estimate(
     if kernel == "none":
         return RewardEstimate(mean_fitness.copy(), np.zeros_like(mean_fitness), None, {"n_points": float(n_current)})
     if kernel == "independent":
-        if replicates < 2 or (common_episodes and n_current < 2):
-            return _fallback("no_replicates", mean_fitness, n_current)
-        noise = pooled_noise_variance(fitness, common_episodes)
-        if not math.isfinite(noise):
+        if noise is None:
+            if replicates < 2 or (common_episodes and n_current < 2):
+                return _fallback("no_replicates", mean_fitness, n_current)
+            noise = (pooled_noise_variance(fitness, common_episodes), noise_dof(fitness.shape, common_episodes))
+        variance, dof = noise
+        if not math.isfinite(variance):
             return _fallback("non_finite", mean_fitness, n_current)
         return RewardEstimate(
             mean_fitness.copy(),
-            np.full_like(mean_fitness, noise / replicates),
+            np.full_like(mean_fitness, noise_scale * variance / replicates),
             None,
-            {"n_points": float(n_current), "noise_std": math.sqrt(noise)},
+            {"n_points": float(n_current), "noise_std": math.sqrt(variance), "noise_dof": float(dof)},
         )
     if n_points < MIN_POINTS:
         return _fallback("too_few_points", mean_fitness, n_points)

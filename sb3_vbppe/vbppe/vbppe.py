@@ -17,7 +17,7 @@ from torch import nn
 
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.common.distributions import DiagonalStudentT, SearchDistribution
-from sb3_vbppe.common.noise_probes import NoiseHistory, noise_dof, noise_sums, probe_state_offsets
+from sb3_vbppe.common.noise_probes import NoiseHistory, noise_sums, probe_state_offsets
 from sb3_vbppe.common.normal_gamma import (
     EQ6_SCALES,
     Eq6Scale,
@@ -32,6 +32,7 @@ from sb3_vbppe.common.reward_models import (
     REWARD_MODELS,
     RewardEstimate,
     RewardHistory,
+    noise_dof,
     pooled_noise_variance,
     regression_estimate,
 )
@@ -341,9 +342,6 @@ class VBPPE(ParameterExplorationAlgorithm):
         distribution = self.search_distribution
         buffer = self.reward_buffer
         kernel = self._option("kernel")
-        noise_options = self._probe_count or self.noise_buffer is not None or self._option("noise_scale") != 1.0
-        if kernel == "independent" and noise_options:
-            return self._independent_estimate(fitness)
         estimate = regression_estimate(
             theta,
             fitness,
@@ -352,35 +350,28 @@ class VBPPE(ParameterExplorationAlgorithm):
             None if buffer is None else buffer.data(),
             kernel,
             common_episodes=self.common_random_numbers,
-            iteration_offsets=bool((self.reward_model_kwargs or {}).get("iteration_offsets", False)),
+            iteration_offsets=bool(self._option("iteration_offsets")),
+            noise=self._noise(fitness) if kernel == "independent" else None,
+            noise_scale=float(self._option("noise_scale")),
         )
         if buffer is not None:
             buffer.add(theta=theta, fitness=np.asarray(fitness, dtype=np.float64).mean(axis=1))
         return estimate
 
-    def _independent_estimate(self, fitness: np.ndarray) -> RewardEstimate:
+    def _noise(self, fitness: np.ndarray) -> tuple[float, int] | None:
         """
-        ``kernel="independent"`` with the noise options (:mod:`sb3_vbppe.common.noise_probes`): each candidate's own mean
-        fitness, ``v_tilde = noise_scale * sigma**2 / K`` with ``sigma**2`` from the replicates or the probes, pooled
-        over ``noise_pool`` iterations.
+        ``kernel="independent"``'s noise variance and degrees of freedom when the noise options
+        (:mod:`sb3_vbppe.common.noise_probes`) ask for more than this iteration's replicates: from the probes' table
+        at ``K = 1``, pooled over ``noise_pool`` iterations. ``None``: the replicates alone (or the named fallback).
         """
-        fitness = np.asarray(fitness, dtype=np.float64)
-        n, k = fitness.shape
         crn = self.common_random_numbers
-        r_tilde = fitness.mean(axis=1)
-        table = self._probe_table if self._probe_count else fitness
+        table = self._probe_table if self._probe_count else np.asarray(fitness, dtype=np.float64)
         if table is None or table.shape[1] < 2 or (crn and table.shape[0] < 2):
-            return RewardEstimate(r_tilde, np.zeros_like(r_tilde), "no_replicates", {"n_points": float(n)})
-        if self.noise_buffer is not None:
-            self.noise_buffer.add(*noise_sums(table, crn))
-            noise, dof = self.noise_buffer.pooled()
-        else:
-            noise, dof = pooled_noise_variance(table, crn), noise_dof(table.shape, crn)
-        if not math.isfinite(noise):
-            return RewardEstimate(r_tilde, np.zeros_like(r_tilde), "non_finite", {"n_points": float(n)})
-        scale = float(self._option("noise_scale"))
-        diagnostics = {"n_points": float(n), "noise_std": math.sqrt(noise), "noise_dof": float(dof)}
-        return RewardEstimate(r_tilde, np.full_like(r_tilde, scale * noise / k), None, diagnostics)
+            return None
+        if self.noise_buffer is None:
+            return (pooled_noise_variance(table, crn), noise_dof(table.shape, crn)) if self._probe_count else None
+        self.noise_buffer.add(*noise_sums(table, crn))
+        return self.noise_buffer.pooled()
 
     def _make_search_distribution(self, n_params: int) -> SearchDistribution:
         assert isinstance(self.prior, NormalGammaPrior)
