@@ -49,6 +49,12 @@ THRESHOLDS = (-200.0, -170.0)
 SEEDS = 10
 ALGOS: dict[str, tuple[str, dict[str, Any]]] = {"vbppe": ("VBPPE", {}), "ephe_rw": ("EPHERW", {"min_std": 1e-3})}
 COLUMNS = ["iteration", "timesteps", "u_star", "population_return", "entropy_per_param"]
+#: The baseline the issue's 2e6-step aim comes from: sb3-contrib's ARS with the RL Zoo's own ``Pendulum-v1`` entry
+#: (rl_zoo3's ``hyperparams/ars.yml``: MLP ``[16]``, ``n_delta=4``, ``n_top=1``, ``delta_std=0.1``,
+#: ``learning_rate=0.018``, observations normalised by ``VecNormalize``), trained on gymnasium's ``Pendulum-v1``, its
+#: deterministic policy evaluated as u* is (same episodes, same seeds). Its "J" is the 8 episodes of one update.
+ARS_VARIANT = "ars_zoo"
+ARS_EPISODES_PER_UPDATE = 8
 
 
 def variant_name(algo: str, population: int, episodes: int, reuse: int = 0) -> str:
@@ -57,6 +63,8 @@ def variant_name(algo: str, population: int, episodes: int, reuse: int = 0) -> s
 
 def parse_variant(name: str) -> tuple[str, int, int, int]:
     """``(algo, J, K, L)`` of a variant name (see :func:`variant_kwargs` for the other settings it may name)."""
+    if name == ARS_VARIANT:
+        return "ars", ARS_EPISODES_PER_UPDATE, 1, 0
     algo = next(a for a in ALGOS if name.startswith(a + "_"))
     tokens = {token[0]: token[1:] for token in name[len(algo) + 1 :].split("_")}
     return algo, int(tokens["J"]), int(tokens["K"]), int(tokens.get("L", 0))
@@ -176,6 +184,8 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
     from sb3_vbppe.envs import evaluate_pendulum, make_vec_pendulum
 
     th.set_num_threads(1)
+    if variant == ARS_VARIANT:
+        return run_ars(seed, budget, eval_every, out)
     _, population, episodes, _ = parse_variant(variant)
     algo = variant_class(variant)
     kwargs = variant_kwargs(variant)
@@ -204,6 +214,10 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
     start = time.time()
     model.learn(budget, callback=EachIteration(record), log_interval=None)
     elapsed = time.time() - start
+    return _write_curve(out, variant, seed, budget, elapsed, rows)
+
+
+def _write_curve(out: Path, variant: str, seed: int, budget: int, elapsed: float, rows: list[dict[str, Any]]) -> str:
     curves = out / "curves"
     curves.mkdir(parents=True, exist_ok=True)
     path = curves / f"{variant}_seed{seed}.csv"
@@ -212,6 +226,56 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
         file.write(f"{variant},{seed},{budget},{elapsed:.1f}\n")
     final = [r["u_star"] for r in rows if r["u_star"] != ""][-1]
     return f"{variant} seed {seed}: {elapsed:.0f} s, final u* {final:.1f}"
+
+
+class _NormalisedPolicy:
+    """ARS's policy acting on raw observations: normalised with its training ``VecNormalize``'s current statistics."""
+
+    def __init__(self, model: Any, env: Any) -> None:
+        self.model, self.env = model, env
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, None]:
+        return self.model.predict(self.env.normalize_obs(obs), deterministic=deterministic)
+
+
+def run_ars(seed: int, budget: int, eval_every: int, out: Path) -> str:
+    """
+    Train :data:`ARS_VARIANT` for ``budget`` env steps, evaluating its policy at the first update start after every
+    ``eval_every`` steps and at the end, as :func:`run_one` evaluates u* (the same episodes and seeds).
+    """
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from benchmarks.mujoco import build
+    from sb3_vbppe.envs import evaluate_pendulum
+
+    model, env = build("ars", "Pendulum-v1", seed)
+    rows: list[dict[str, Any]] = []
+    pending = sorted(m for m in {*range(eval_every, budget + 1, eval_every), *BUDGETS} if m <= budget)
+
+    def record(evaluate: bool) -> None:
+        row: dict[str, Any] = dict(
+            iteration=model._n_updates, timesteps=model.num_timesteps, u_star="", population_return="",
+            entropy_per_param="",
+        )  # fmt: skip
+        if evaluate:
+            eval_seed = EVAL_SEED_OFFSET + 10_000 * seed + len([r for r in rows if r["u_star"] != ""])
+            row["u_star"] = float(evaluate_pendulum(_NormalisedPolicy(model, env), EVAL_EPISODES, eval_seed).mean())
+        rows.append(row)
+
+    class Evaluate(BaseCallback):
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_start(self) -> None:
+            if pending and model.num_timesteps >= pending[0]:
+                while pending and model.num_timesteps >= pending[0]:
+                    pending.pop(0)
+                record(True)
+
+    start = time.time()
+    model.learn(budget, callback=Evaluate())
+    record(True)  # the end of the budget (an update never starts there, so it is not evaluated yet)
+    return _write_curve(out, ARS_VARIANT, seed, budget, time.time() - start, rows)
 
 
 def evaluations(d: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -285,7 +349,8 @@ def report(out: Path) -> str:
             cells += [_median_iqr(stays, 1e6, none="never"), f"{sum(np.isfinite(stays))}/{len(runs)}"]
         cells.append(" ".join(f"{f:.0f}" for f in finals))
         cells.append(f"{np.median(finals):.0f}")
-        cells.append(f"{np.median([d['entropy_per_param'][-1] for d in runs]):.2f}")
+        entropy = np.median([d["entropy_per_param"][-1] for d in runs])
+        cells.append(f"{entropy:.2f}" if np.isfinite(entropy) else "-")  # ARS has no search distribution
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     lines.append("Medians over seeds with the interquartile range in brackets; 'never' where a quartile did not reach it.")

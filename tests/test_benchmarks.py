@@ -122,6 +122,26 @@ def test_sample_efficiency_smoke(tmp_path):
     assert (tmp_path / "curves.png").exists() and (tmp_path / "table.md").exists()
 
 
+def test_sample_efficiency_ars_baseline(tmp_path):
+    """The zoo's ARS on Pendulum: evaluated on the protocol's episodes at the marks and at the end, its table row."""
+    pytest.importorskip("matplotlib")
+    pytest.importorskip("sb3_contrib")
+    pytest.importorskip("rl_zoo3")
+    from benchmarks._runs import read_curve
+    from benchmarks.sample_efficiency import ARS_VARIANT, parse_variant
+
+    assert parse_variant(ARS_VARIANT) == ("ars", 8, 1, 0)
+    args = ["benchmarks.sample_efficiency", "--variants", ARS_VARIANT, "--seeds", "1", "--first-seed", "3"]
+    out = run(*args, "--budget", "16000", "--eval-every", "6400", "--workers", "1", "--output", str(tmp_path))
+    assert re.search(rf"\| {ARS_VARIANT} \| 1 \|", out)
+    curve = read_curve(tmp_path / "curves" / f"{ARS_VARIANT}_seed3.csv")
+    evaluated = curve["timesteps"][~np.isnan(curve["u_star"])]
+    # 1,600 steps per update (8 episodes of 200): evaluated at the first update start after 6,400 and 12,800, and at the end
+    assert evaluated.tolist() == [6400, 12800, 16000]
+    assert np.all(curve["u_star"][~np.isnan(curve["u_star"])] < 0)
+    assert "0 runs to do" in run(*args, "--budget", "16000", "--eval-every", "6400", "--output", str(tmp_path))
+
+
 def _prototype(variant: str, iterations: int):
     from benchmarks.sample_efficiency import variant_class, variant_kwargs
     from sb3_vbppe.envs import make_vec_pendulum
