@@ -372,7 +372,9 @@ def figure(curves: dict[str, list[dict[str, np.ndarray]]], out: Path) -> None:
     panels: dict[tuple[str, str], list[tuple[str, str]]] = {}
     for variant in curves:
         algo, population, episodes, reuse = parse_variant(variant)
-        if extras(variant):
+        if algo == "ars":
+            panels.setdefault((algo, "the RL Zoo's Pendulum-v1 entry"), []).append((variant, variant))
+        elif extras(variant):
             panels.setdefault((algo, "other settings"), []).append((variant, variant[len(algo) + 1 :]))
         elif reuse:
             panels.setdefault((algo, f"J={population}, K={episodes}, reuse"), []).append((variant, f"L={reuse}"))
