@@ -18,6 +18,7 @@ parallel processes (one torch thread each).
     python -m benchmarks.sample_efficiency --sweep k --workers 2       # K in {4, 8, 13, 26} x J in {26, 52}
     python -m benchmarks.sample_efficiency --sweep reuse --workers 2   # L in {1, 2, 4} at --reuse-k / --reuse-j
     python -m benchmarks.sample_efficiency --report-only               # table and figure from the curves there
+    python -m benchmarks.sample_efficiency --variants ars_zoo --budget 2000000   # the zoo's ARS on the same protocol
 """
 
 from __future__ import annotations
@@ -252,15 +253,14 @@ def run_ars(seed: int, budget: int, eval_every: int, out: Path) -> str:
     rows: list[dict[str, Any]] = []
     pending = sorted(m for m in {*range(eval_every, budget + 1, eval_every), *BUDGETS} if m <= budget)
 
-    def record(evaluate: bool) -> None:
-        row: dict[str, Any] = dict(
-            iteration=model._n_updates, timesteps=model.num_timesteps, u_star="", population_return="",
-            entropy_per_param="",
+    def record() -> None:
+        """One row per evaluation (ARS has no per-update record to keep), with :func:`run_one`'s evaluation seeds."""
+        eval_seed = EVAL_SEED_OFFSET + 10_000 * seed + len(rows)
+        u_star = float(evaluate_pendulum(_NormalisedPolicy(model, env), EVAL_EPISODES, eval_seed).mean())
+        rows.append(
+            dict(iteration=model._n_updates, timesteps=model.num_timesteps, u_star=u_star, population_return="",
+                 entropy_per_param="")
         )  # fmt: skip
-        if evaluate:
-            eval_seed = EVAL_SEED_OFFSET + 10_000 * seed + len([r for r in rows if r["u_star"] != ""])
-            row["u_star"] = float(evaluate_pendulum(_NormalisedPolicy(model, env), EVAL_EPISODES, eval_seed).mean())
-        rows.append(row)
 
     class Evaluate(BaseCallback):
         def _on_step(self) -> bool:
@@ -270,11 +270,11 @@ def run_ars(seed: int, budget: int, eval_every: int, out: Path) -> str:
             if pending and model.num_timesteps >= pending[0]:
                 while pending and model.num_timesteps >= pending[0]:
                     pending.pop(0)
-                record(True)
+                record()
 
     start = time.time()
     model.learn(budget, callback=Evaluate())
-    record(True)  # the end of the budget (an update never starts there, so it is not evaluated yet)
+    record()  # the end of the budget (an update never starts there, so it is not evaluated yet)
     return _write_curve(out, ARS_VARIANT, seed, budget, time.time() - start, rows)
 
 
