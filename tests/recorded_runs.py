@@ -31,8 +31,14 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_vbppe import EPHERW, VBPPE
 from sb3_vbppe.envs import make_vec_pendulum
+from sb3_vbppe.experimental import ExperimentalGaussianProcess
+from sb3_vbppe.vbppe import GaussianProcess, PooledNoise, SampleMean
 
 DATA = pathlib.Path(__file__).parent / "data" / "recorded_runs.npz"
+#: Every recording kept (``recorded_runs*.npz``): each machine replays the one made on it. ``recorded_runs.npz`` was
+#: recorded at commit 139a05f on the first machine, ``recorded_runs_c65a234.npz`` at commit c65a234 on a second one,
+#: before the 0.3.0 redesign, with the reward models' cases added.
+RECORDINGS = sorted(DATA.parent.glob("recorded_runs*.npz"))
 SMALL = dict(population_size=5, n_eval_episodes=4, ensemble_size=3, policy_kwargs=dict(net_arch=[8]), seed=3)
 
 
@@ -111,6 +117,75 @@ CASES: dict[str, Callable[[], dict[str, np.ndarray]]] = {
     "vbppe_cartpole_6_norm": lambda: _in_process(VBPPE, _gym("CartPole-v1", 6), 2000, normalize_observations=True),
     "ephe_cartpole_1": lambda: _in_process(EPHERW, _gym("CartPole-v1", 1), 1500, alive_bonus_offset=-0.5),
 }
+
+#: The reward models' cases, recorded at commit c65a234 in their 0.2.0 spelling (:data:`SPELLING_020`) and replayed in
+#: the 0.3.0 one: name -> (n_envs, iterations, constructor arguments)
+REWARD_MODEL_CASES: dict[str, tuple[int, int, dict[str, Any]]] = {
+    "vbppe_gp_k4_vecpendulum_10": (10, 6, dict(reward_model=GaussianProcess())),
+    "vbppe_gp_k1_vecpendulum_5": (5, 6, dict(n_eval_episodes=1, reward_model=GaussianProcess(history=2))),
+    "vbppe_own_mean_k1_crn_vecpendulum_5": (
+        5,
+        4,
+        dict(n_eval_episodes=1, reward_model=SampleMean(), common_random_numbers=True),
+    ),
+    "vbppe_pooled_k4_vecpendulum_20": (20, 4, dict(reward_model=PooledNoise())),
+    "vbppe_pooled_probes_crn_mirrored_vecpendulum_8": (
+        8,
+        5,
+        dict(
+            population_size=6,
+            n_eval_episodes=1,
+            mirrored_sampling=True,
+            common_random_numbers=True,
+            ess_fraction=0.3,
+            kl_bound=1.0,
+            reward_model=PooledNoise(probes=2, pool=3, scale=0.03),
+        ),
+    ),
+    "vbppe_pooled_probes_vecpendulum_3": (3, 4, dict(n_eval_episodes=1, reward_model=PooledNoise(probes=3))),
+    "vbppe_linear_offsets_crn_vecpendulum_10": (
+        10,
+        4,
+        dict(
+            n_eval_episodes=2,
+            common_random_numbers=True,
+            reward_model=ExperimentalGaussianProcess(history=2, kernel="linear", iteration_offsets=True),
+        ),
+    ),
+}
+
+#: The same cases' reward models as 0.2.0 spelled them (how they were recorded; still accepted, deprecated)
+SPELLING_020: dict[str, dict[str, Any]] = {
+    "vbppe_gp_k4_vecpendulum_10": dict(reward_model="regression"),
+    "vbppe_gp_k1_vecpendulum_5": dict(reward_model="regression", reward_history=2),
+    "vbppe_own_mean_k1_crn_vecpendulum_5": dict(
+        reward_model="regression", reward_history=0, reward_model_kwargs=dict(kernel="none")
+    ),
+    "vbppe_pooled_k4_vecpendulum_20": dict(reward_model="regression", reward_model_kwargs=dict(kernel="independent")),
+    "vbppe_pooled_probes_crn_mirrored_vecpendulum_8": dict(
+        reward_model="regression",
+        reward_history=0,
+        reward_model_kwargs=dict(kernel="independent", noise_probes=2, noise_pool=3, noise_scale=0.03),
+    ),
+    "vbppe_pooled_probes_vecpendulum_3": dict(
+        reward_model="regression", reward_model_kwargs=dict(kernel="independent", noise_probes=3)
+    ),
+    "vbppe_linear_offsets_crn_vecpendulum_10": dict(
+        reward_model="regression", reward_history=2, reward_model_kwargs=dict(kernel="linear", iteration_offsets=True)
+    ),
+}
+
+
+def _reward_model_case(name: str, spelling_020: bool = False) -> dict[str, np.ndarray]:
+    """One case of :data:`REWARD_MODEL_CASES`, in the 0.3.0 spelling or (``spelling_020``) in the 0.2.0 one."""
+    n_envs, iterations, kwargs = REWARD_MODEL_CASES[name]
+    if spelling_020:
+        kwargs = {key: value for key, value in kwargs.items() if key != "reward_model"} | SPELLING_020[name]
+    n_steps = 200 * iterations * int(kwargs.get("population_size", 5)) * int(kwargs.get("n_eval_episodes", 4))
+    return _in_process(VBPPE, _pendulum(n_envs), n_steps, **kwargs)
+
+
+CASES |= {name: (lambda name=name: _reward_model_case(name)) for name in REWARD_MODEL_CASES}  # type: ignore[misc]
 
 #: (evaluator arguments, algorithm, extra kwargs, timesteps) of the Ray cases; each runs on a fresh evaluator
 RAY_CASES: dict[str, tuple[dict[str, Any], type, dict[str, Any], int]] = {

@@ -20,7 +20,6 @@ of the partial iteration.
 
 from __future__ import annotations
 
-import inspect
 import io
 import pathlib
 import sys
@@ -63,8 +62,9 @@ from sb3_vbppe.common.policies import (
 )
 from sb3_vbppe.common.record import IterationRecord, notify_iteration_end
 from sb3_vbppe.common.reuse import ReuseBuffer, WeightedSamples, weigh_samples
-from sb3_vbppe.common.reward_models import RewardEstimate
+from sb3_vbppe.common.reward_model import ExtraEpisodes, RewardModel, RewardModelContext, ScoredCandidates
 from sb3_vbppe.common.temperature import solve_temperature
+from sb3_vbppe.common.transaction import GeneratorState, IterationTransaction
 from sb3_vbppe.common.validation import check_int, check_real
 from sb3_vbppe.rollout.engine import PopulationResult
 from sb3_vbppe.rollout.evaluator import Evaluator, InProcessEvaluator, PopulationRequest
@@ -75,37 +75,6 @@ SelfParameterExplorationAlgorithm = TypeVar("SelfParameterExplorationAlgorithm",
 ENV_SEED_HIGH = 2**31 - 2**20
 #: Seeds of the acting ensembles' draws lie in ``[0, ENSEMBLE_SEED_HIGH)``.
 ENSEMBLE_SEED_HIGH = 2**62
-
-
-class GeneratorState(nn.Module):
-    """
-    The algorithm's own ``torch.Generator`` with its state in a buffer, so SB3's state-dict path saves and restores it.
-
-    The buffer holds the state at the last completed iteration (:meth:`commit`); the live generator runs ahead during
-    an iteration and is put back by :meth:`rollback` or by loading a state dict.
-    """
-
-    def __init__(self, seed: int | None = None) -> None:
-        super().__init__()
-        self.generator = th.Generator()
-        if seed is None:
-            self.generator.seed()
-        else:
-            self.generator.manual_seed(seed)
-        self.state: th.Tensor
-        self.register_buffer("state", self.generator.get_state())
-
-    def commit(self) -> None:
-        """Record the live generator state as the saved one."""
-        self.state.copy_(self.generator.get_state())
-
-    def rollback(self) -> None:
-        """Return the live generator to the saved state."""
-        self.generator.set_state(self.state.cpu())
-
-    def _load_from_state_dict(self, *args: Any, **kwargs: Any) -> None:
-        super()._load_from_state_dict(*args, **kwargs)
-        self.rollback()
 
 
 #: The default evaluator (stateless): the batched rollout engine on the model's own VecEnv.
@@ -132,11 +101,6 @@ class _TrainingSink:
 
     def on_episodes(self, infos: list[dict[str, Any]], dones: np.ndarray) -> None:
         self.model._update_info_buffer(infos, dones)
-
-
-def _is_legacy_evaluator(evaluator: Evaluator) -> bool:
-    """Whether ``evaluator.evaluate`` has the signature of 0.2.0, ``(algo, candidates, n_episodes, callback, env_seed)``."""
-    return list(inspect.signature(evaluator.evaluate).parameters)[:1] == ["algo"]
 
 
 class ParameterExplorationAlgorithm(BaseAlgorithm):
@@ -190,6 +154,9 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     policy: ParameterPolicy
     search_distribution: SearchDistribution
     rng: GeneratorState
+    #: how each candidate's mean fitness is estimated (Algorithm 1, line 8; :mod:`sb3_vbppe.common.reward_model`):
+    #: set by the subclass before this class's ``__init__``
+    reward_model: RewardModel
 
     def __init__(
         self,
@@ -262,7 +229,6 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         #: what the last completed iteration did; public as :attr:`last_iteration`
         self._last_iteration: IterationRecord | None = None
         self.evaluator: Evaluator | None = None
-        self._legacy_evaluator = False
         if _init_setup_model:
             self._setup_model()
         self.set_evaluator(evaluator)
@@ -284,6 +250,10 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
         check_real("alive_bonus_offset", self.alive_bonus_offset)
+        if not isinstance(self.reward_model, RewardModel):
+            raise TypeError(
+                f"reward_model must be a RewardModel (sb3_vbppe.common.reward_model), got {type(self.reward_model).__name__}"
+            )
         if self.mirrored_sampling and self.population_size % 2:
             raise ValueError(
                 f"mirrored_sampling draws the candidates in pairs: population_size must be even, got {self.population_size}"
@@ -291,7 +261,12 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
 
     def _episodes_per_iteration(self) -> tuple[int, str]:
         """The episodes an iteration runs, and how they are counted (for the messages about ``n_envs``)."""
-        return int(self.population_size) * int(self.n_eval_episodes), "population_size * n_eval_episodes"
+        n_jobs = int(self.population_size) * int(self.n_eval_episodes)
+        extra = self.reward_model.extra_episodes()
+        if extra is None:
+            return n_jobs, "population_size * n_eval_episodes"
+        counted = f"population_size * n_eval_episodes + the extra episodes of {self.reward_model!r}"
+        return n_jobs + len(extra.rows) * int(self.n_eval_episodes), counted
 
     def _check_n_envs(self, env: VecEnv) -> None:
         n_jobs, counted = self._episodes_per_iteration()
@@ -304,13 +279,14 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     def _setup_model(self) -> None:
         self._validate_hyperparameters()
         self.set_random_seed(self.seed)
-        if self.env is not None:
-            self._check_n_envs(self.env)
         for name in ("ensemble_size", "normalize_observations"):
             if name in self.policy_kwargs and self.policy_kwargs[name] != getattr(self, name):
                 raise ValueError(f"set {name} on the algorithm, not in policy_kwargs")
         self._make_policy()
         n_params = self.policy.n_params
+        self.reward_model.bind(self._reward_model_context(n_params))
+        if self.env is not None:
+            self._check_n_envs(self.env)
         #: the entropy coefficient actually used
         self.alpha_ = 1.0 - 1.0 / n_params if self.alpha is None else float(self.alpha)
         #: the ESS bound actually used, ``max(1, ess_fraction * J)``
@@ -335,22 +311,24 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     def _make_search_distribution(self, n_params: int) -> SearchDistribution:
         """The initial search distribution over ``n_params`` parameters (the paper: ``N(0, init_std**2)``)."""
 
-    @abstractmethod
-    def _reward_estimate(self, returns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-candidate ``(r_tilde, v_tilde)``, each ``(J,)``, from the returns ``(J, K)`` (Algorithm 1, line 8)."""
-
-    def _estimate_rewards(self, theta: np.ndarray, fitness: np.ndarray) -> RewardEstimate:
-        """
-        The reward model's seam (Algorithm 1, line 8): ``(r_tilde, v_tilde)`` of the candidates ``theta`` ``(J, D)``
-        from their fitness ``(J, K)``; by default :meth:`_reward_estimate` of the fitness alone. A model with data of
-        its own keeps it in a module listed by :meth:`_search_state_modules`, so it is saved and rolled back.
-        """
-        r_tilde, v_tilde = self._reward_estimate(fitness)
-        return RewardEstimate(r_tilde, v_tilde)
+    def _reward_model_context(self, n_params: int) -> RewardModelContext:
+        """What the reward model is told of this algorithm's settings (:meth:`RewardModel.bind`)."""
+        return RewardModelContext(
+            population_size=int(self.population_size),
+            n_eval_episodes=int(self.n_eval_episodes),
+            n_params=n_params,
+            common_random_numbers=bool(self.common_random_numbers),
+            normalize_observations=bool(self.normalize_observations),
+        )
 
     def _search_state_modules(self) -> dict[str, nn.Module]:
-        """The modules besides the distribution and the generator that belong to the search state (saved, rolled back)."""
-        return {} if self.reuse_buffer is None else {"reuse_buffer": self.reuse_buffer}
+        """
+        The modules besides the distribution and the generator that belong to the search state (saved, rolled back),
+        by the attribute path SB3's state-dict path resolves: the reuse buffer and the reward model's state.
+        """
+        modules: dict[str, nn.Module] = {} if self.reuse_buffer is None else {"reuse_buffer": self.reuse_buffer}
+        modules |= {f"reward_model.{name}": module for name, module in self.reward_model.state_modules().items()}
+        return modules
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "search_distribution", "rng", *self._search_state_modules()], []
@@ -374,15 +352,6 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
                     f"got {type(evaluator).__name__}"
                 )
             evaluator.check_spaces(self.observation_space, self.action_space)
-        self._legacy_evaluator = evaluator is not None and _is_legacy_evaluator(evaluator)
-        if self._legacy_evaluator:
-            warnings.warn(
-                f"{type(evaluator).__name__}.evaluate has the 0.2.0 signature (algo, candidates, n_episodes, callback, "
-                "env_seed); it still works in this release. Evaluators now take (request, sink): see "
-                "sb3_vbppe.rollout.evaluator",
-                DeprecationWarning,
-                stacklevel=2,
-            )
         self.evaluator = evaluator
         self._check_common_random_numbers()
 
@@ -390,8 +359,6 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         """In process, common random numbers need every episode to start at the iteration's seeded reset."""
         if not self.common_random_numbers:
             return
-        if self._legacy_evaluator:
-            raise ValueError("common_random_numbers needs an evaluator of the current interface (request, sink)")
         if self.env is None or self.evaluator is not None:
             return
         n_jobs, counted = self._episodes_per_iteration()
@@ -437,67 +404,50 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         ensemble = DeferredSample(self.search_distribution, self.ensemble_size, seed)
         self.policy.set_acting_params(self.search_distribution.mean.float(), ensemble)
 
-    def _snapshot(self) -> dict[str, Any]:
-        return dict(
-            distribution={k: v.clone() for k, v in self.search_distribution.state_dict().items()},
-            policy=self.policy.snapshot(),
-            modules={
-                name: {k: v.clone() for k, v in module.state_dict().items()}
-                for name, module in self._search_state_modules().items()
-            },
-            n_updates=self._n_updates,
-            last=self._last_iteration,
-        )
-
-    def _restore(self, snapshot: dict[str, Any]) -> None:
-        self.search_distribution.load_state_dict(snapshot["distribution"])
-        self.policy.restore(snapshot["policy"])
-        for name, module in self._search_state_modules().items():
-            module.load_state_dict(snapshot["modules"][name])
-        self.rng.rollback()  # num_timesteps is not rolled back: the steps were taken
-        self._n_updates = snapshot["n_updates"]
-        self._last_iteration = snapshot["last"]
-
     def _run_iteration(self, callback: BaseCallback) -> bool:
-        """One iteration of Algorithm 1; returns False (with the model unchanged) if a callback stopped training."""
-        snapshot = self._snapshot()
-        try:
-            completed = self._iterate(callback)
-        except BaseException:
-            self._restore(snapshot)
-            raise
-        if not completed:
-            self._restore(snapshot)
-            return False
-        self.rng.commit()
-        return True
+        """One iteration of Algorithm 1 as a transaction; returns False (the model unchanged) if a callback stopped it."""
+        modules = {"search_distribution": self.search_distribution, **self._search_state_modules()}
+        transaction = IterationTransaction(self, modules, self.policy, self.rng, ("_n_updates", "_last_iteration"))
+        return transaction.run(lambda: self._iterate(callback))
 
     def _iterate(self, callback: BaseCallback) -> bool:
         start = time.perf_counter()
         generator = self.rng.generator
+        distribution = self.search_distribution
         # Lines 2-4: sample theta_1..theta_J and keep log p(theta_j).
-        theta = self.search_distribution.sample(self.population_size, generator, mirrored=self.mirrored_sampling)
-        log_prob = self.search_distribution.log_prob(theta).numpy()
+        theta = distribution.sample(self.population_size, generator, mirrored=self.mirrored_sampling)
+        log_prob = distribution.log_prob(theta).numpy()
         env_seed = int(th.randint(0, ENV_SEED_HIGH, (1,), generator=generator))
 
-        # Lines 5-7: K episodes per candidate (raw returns).
+        # Lines 5-7: K episodes per candidate (raw returns), and any the reward model asks for besides, in one request.
         callback.on_rollout_start()
         rollout_start = time.perf_counter()
-        result = self._evaluate(theta, env_seed, callback)
+        extra = self.reward_model.extra_episodes()
+        result = self._evaluate(theta, env_seed, callback, extra)
         if result is None:
             return False
         rollout_seconds = time.perf_counter() - rollout_start
         callback.on_rollout_end()
-        self._check_returns(result.returns)
+        n = self.population_size
+        returns, lengths = result.returns[:n], result.lengths[:n]
+        self._check_returns(returns)
+        self._check_returns(result.returns[n:], extra=True)
 
-        # Line 8: mean-reward posterior per candidate (eqs. 7, 8, or the reward regression), of the returns or the
-        # offset fitness.
-        estimate = self._estimate_rewards(theta.numpy(), self._fitness(result.returns, result.lengths))
+        # Line 8: the reward model's posterior of each candidate's mean fitness (the returns, or the offset fitness).
+        fitness = self._fitness(result.returns, result.lengths)
+        scored = ScoredCandidates(
+            theta=theta.numpy(),
+            fitness=fitness[:n],
+            loc=distribution.loc.numpy(),
+            scale=distribution.coordinate_scale.numpy(),
+            extra_fitness=None if extra is None else fitness[n:],
+        )
+        estimate = self.reward_model.estimate(scored)
         r_tilde, v_tilde = estimate.r_tilde, estimate.v_tilde
         # Lines 10-12: c2, beta, c1 and the weights (eqs. 10-14), with any reused samples (section V.A).
         weighted = weigh_samples(
             self.reuse_buffer,
-            self.search_distribution,
+            distribution,
             theta.numpy(),
             log_prob,
             r_tilde,
@@ -517,8 +467,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             iteration=self._n_updates,
             num_timesteps=self.num_timesteps,
             theta=theta.numpy(),
-            returns=result.returns,
-            lengths=result.lengths,
+            returns=returns,
+            lengths=lengths,
             r_tilde=r_tilde,
             v_tilde=v_tilde,
             solution=solution,
@@ -535,20 +485,13 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.search_distribution.update(weighted.theta, self.population_size * weighted.solution.weights)
 
     def _evaluate(
-        self, theta: th.Tensor, env_seed: int, callback: BaseCallback, state_offsets: np.ndarray | None = None
+        self, theta: th.Tensor, env_seed: int, callback: BaseCallback, extra: ExtraEpisodes | None = None
     ) -> PopulationResult | None:
         """
-        The iteration's episodes on the attached evaluator (default: the in-process engine on the model's env).
-
-        :param state_offsets: with common random numbers, per row of ``theta``, the shift of its ``K`` seeds
-            (:func:`~sb3_vbppe.rollout.engine.job_seeds`)
+        The iteration's episodes on the attached evaluator (default: the in-process engine on the model's env): the
+        ``J`` candidates' ``K`` each, then those of ``extra`` (rows ``J`` on of the result).
         """
         evaluator = _IN_PROCESS if self.evaluator is None else self.evaluator
-        if self._legacy_evaluator and state_offsets is not None:
-            raise ValueError("this option needs an evaluator of the current interface (request, sink)")
-        if self._legacy_evaluator:  # the 0.2.0 interface: the algorithm itself and float32 candidates on its device
-            candidates = theta.to(device=self.device, dtype=th.float32)
-            return evaluator.evaluate(self, candidates, self.n_eval_episodes, callback, env_seed)  # type: ignore[call-arg, arg-type]
         request = PopulationRequest(
             policy=self.policy,
             candidates=theta.to(dtype=th.float32).numpy(),
@@ -556,8 +499,9 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             env_seed=env_seed,
             env=self.env,
             common_random_numbers=self.common_random_numbers,
-            state_offsets=state_offsets,
         )
+        if extra is not None:
+            request = request.with_extra_rows(extra.rows)
         return evaluator.evaluate(request, _TrainingSink(self, callback))
 
     def _fitness(self, returns: np.ndarray, lengths: np.ndarray) -> np.ndarray:
@@ -565,13 +509,22 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         offset = float(self.alive_bonus_offset)
         return returns if offset == 0.0 else returns + offset * lengths
 
-    def _check_returns(self, returns: np.ndarray) -> None:
-        """Stop with a clear error (the model left as after the last completed iteration) on a NaN or infinite return."""
+    def _check_returns(self, returns: np.ndarray, extra: bool = False) -> None:
+        """
+        Stop with a clear error (the model left as after the last completed iteration) on a NaN or infinite return.
+
+        :param extra: whether these are the reward model's extra episodes (rows in the order of its request)
+        """
         bad = np.argwhere(~np.isfinite(returns))
         if bad.size:
             candidate, episode = (int(i) for i in bad[0])
+            which = (
+                f"extra episode {episode} (for the reward model) of row {candidate}"
+                if extra
+                else (f"episode {episode} of candidate {candidate}")
+            )
             raise ValueError(
-                f"episode {episode} of candidate {candidate} in iteration {self._n_updates + 1} returned "
+                f"{which} in iteration {self._n_updates + 1} returned "
                 f"{returns[candidate, episode]} ({bad.shape[0]} non-finite returns in all): such returns cannot be weighted. "
                 f"The model is left as after iteration {self._n_updates} and can be saved; make the environment's rewards "
                 f"finite (e.g. clip them in a wrapper) before training on."
@@ -683,7 +636,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self: SelfParameterExplorationAlgorithm,
         total_timesteps: int,
         callback: MaybeCallback = None,
-        log_interval: int = 1,
+        log_interval: int | None = 1,
         tb_log_name: str = "ParameterExploration",
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,

@@ -129,9 +129,15 @@ class SearchDistribution(nn.Module, ABC):
         """The location ``(D,)``: the mean where it exists (Student-t: ``df > 1``), and the centre of symmetry."""
         return self.loc
 
+    @property
+    def coordinate_scale(self) -> th.Tensor:
+        """The per-coordinate scale (Student-t scale or Gaussian std), shape ``(D,)``."""
+        scale: th.Tensor = getattr(self, self._scale_name)
+        return scale
+
     def log_scale(self) -> th.Tensor:
         """Log of the per-coordinate scale (Student-t scale or Gaussian std), shape ``(D,)``."""
-        return getattr(self, self._scale_name).log()
+        return self.coordinate_scale.log()
 
     def _set_location_scale(self, loc: np.ndarray, scale: np.ndarray) -> None:
         """Validate and store the location and scale buffers (re-registered if ``D`` changes)."""

@@ -13,6 +13,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.common.distributions import DiagonalGaussian, SearchDistribution
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy
+from sb3_vbppe.common.reward_model import SampleMean
 from sb3_vbppe.common.validation import check_real
 from sb3_vbppe.rollout.evaluator import Evaluator
 
@@ -92,6 +93,8 @@ class EPHERW(ParameterExplorationAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         self.min_std = min_std
+        #: the paper's EPHE-RW: each candidate's sample mean, ``v_tilde = 0``
+        self.reward_model = SampleMean()
         super().__init__(
             policy,
             env,
@@ -125,14 +128,11 @@ class EPHERW(ParameterExplorationAlgorithm):
     def _make_search_distribution(self, n_params: int) -> SearchDistribution:
         return DiagonalGaussian(np.zeros(n_params), np.full(n_params, float(self.init_std)), min_std=float(self.min_std))
 
-    def _reward_estimate(self, returns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return returns.mean(axis=1), np.zeros(returns.shape[0])
-
     def learn(
         self: SelfEPHERW,
         total_timesteps: int,
         callback: MaybeCallback = None,
-        log_interval: int = 1,
+        log_interval: int | None = 1,
         tb_log_name: str = "EPHERW",
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,

@@ -17,6 +17,7 @@ Models hold no evaluator when saved, as they hold no env: ``load(path, evaluator
 
 from __future__ import annotations
 
+import dataclasses
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -45,10 +46,29 @@ class PopulationRequest:
     #: all candidates share the same ``K`` initial-state seeds (:func:`~sb3_vbppe.rollout.engine.job_seeds`)
     common_random_numbers: bool = False
     #: with common random numbers, per candidate, the shift of its ``K`` seeds (``None``: all 0; candidates with
-    #: offset ``K`` meet a second set of ``K`` shared states: VBPPE's noise probes). An evaluator that seeds each job
-    #: must take the seeds from :meth:`job_seeds`, which applies it; ignoring it would start a probe from its own
-    #: candidate's state, and the measured noise would be 0
+    #: offset ``K`` meet a second set of ``K`` shared states: a reward model's extra episodes,
+    #: :meth:`with_extra_rows`). An evaluator that seeds each job must take the seeds from :meth:`job_seeds`, which
+    #: applies it; ignoring it would start a probe from its own candidate's state, and the measured noise would be 0
     state_offsets: np.ndarray | None = None
+
+    def with_extra_rows(self, rows: np.ndarray) -> PopulationRequest:
+        """
+        This request with the candidates ``rows`` appended, to run ``K`` more episodes each (the reward model's extra
+        episodes, :class:`~sb3_vbppe.common.reward_model.ExtraEpisodes`). Under common random numbers the new rows get
+        the seed shift ``K``: they start from a second set of ``K`` shared states (:attr:`state_offsets`).
+
+        :param rows: indices of the candidates to run again, ``(m,)``
+        """
+        rows = np.asarray(rows, dtype=np.int64)
+        if rows.ndim != 1 or (rows.size and (rows.min() < 0 or rows.max() >= self.n_candidates)):
+            raise ValueError(f"rows must be a 1-D array of candidate indices in [0, {self.n_candidates}), got {rows!r}")
+        offsets = None
+        if self.common_random_numbers:
+            current = np.zeros(self.n_candidates, dtype=np.int64) if self.state_offsets is None else self.state_offsets
+            offsets = np.r_[current, np.full(rows.size, self.n_episodes, dtype=np.int64)]
+        return dataclasses.replace(
+            self, candidates=np.concatenate([self.candidates, self.candidates[rows]]), state_offsets=offsets
+        )
 
     def job_seeds(self) -> np.ndarray:
         """The reset seed of every job, for evaluators that seed each job."""

@@ -1,18 +1,15 @@
 """
-The reward model: each candidate's ``(r_tilde, v_tilde)``, the posterior mean and variance of its mean fitness
-(Algorithm 1, line 8), between the evaluation and the temperature solve.
+The Gaussian-process reward regression of :class:`~sb3_vbppe.vbppe.reward_models.GaussianProcess` (the paper's
+section V.A, "first way"): the Bayesian reward regression (4) solved explicitly, as pure functions.
 
-* ``"replicates"`` (the paper's Algorithm 1): eqs. (7, 8), a Normal-Gamma posterior of each candidate's own ``K``
-  returns (:func:`~sb3_vbppe.common.normal_gamma.mean_reward_posterior`). Needs ``K >= 4`` with the paper's prior.
-* ``"regression"`` (the paper's section V.A, "first way"): the Bayesian reward regression (4) solved explicitly. The
-  mean fitness ``r(theta)`` does not change between iterations, so the (theta, fitness) pairs of this iteration and of
-  the last ``N`` (``reward_history=N``) all inform every candidate, with no importance weights. The regression is a
-  Gaussian process (:func:`gp_posterior`) in the whitened coordinates of the distribution the candidates were drawn
-  from, ``z = (theta - loc) / scale``, with its hyperparameters by marginal likelihood (type-II maximum likelihood);
-  ``r_tilde`` and ``v_tilde`` are the posterior mean and variance of the latent mean fitness ``f(theta_j)`` (not of a
-  return), exactly the two moments eqs. (7, 8) give for replicates. Works at ``K = 1``; replicates enter as their
-  mean, whose noise variance is ``sigma_n**2 / K``. ``docs/algorithm.md``, section 11, derives it and gives the
-  evidence for the choices.
+The mean fitness ``r(theta)`` does not change between iterations, so the (theta, fitness) pairs of this iteration and
+of the last ``N`` all inform every candidate, with no importance weights. The regression is a Gaussian process
+(:func:`gp_posterior`) in the whitened coordinates of the distribution the candidates were drawn from,
+``z = (theta - loc) / scale``, with its hyperparameters by marginal likelihood (type-II maximum likelihood);
+``r_tilde`` and ``v_tilde`` are the posterior mean and variance of the latent mean fitness ``f(theta_j)`` (not of a
+return), exactly the two moments eqs. (7, 8) give for replicates. Works at ``K = 1``; replicates enter as their
+mean, whose noise variance is ``sigma_n**2 / K``. ``docs/algorithm.md``, section 11, derives it and gives the
+evidence for the choices.
 
 The regression is invariant to shifting and scaling the fitness: it standardises the fitness before the fit and maps
 the posterior back, so ``r_tilde`` moves with the shift and scale and ``v_tilde`` with the square of the scale, and the
@@ -25,25 +22,17 @@ returns a NaN.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-import torch as th
 
-from sb3_vbppe.common.ring import IterationRing
+from sb3_vbppe.common.reward_model import RewardEstimate
 
-#: The reward models of ``VBPPE(reward_model=...)``.
-REWARD_MODELS = ("replicates", "regression")
-#: The regression's kernels: ``"rbf"`` (squared exponential in the whitened coordinates), ``"linear"`` (Bayesian
-#: linear regression on them), ``"independent"``: no smoothing across candidates, each candidate's own mean fitness
-#: with ``v_tilde`` its variance under one noise level pooled over all candidates (:func:`pooled_noise_variance`; needs
-#: ``K >= 2``), or ``"none"``: each candidate's own mean fitness with ``v_tilde = 0`` (the limit of a regression that
-#: smooths nothing, for ablations).
-KERNELS = ("rbf", "linear", "independent", "none")
-Kernel = Literal["rbf", "linear", "independent", "none"]
-#: ``reward_history`` of ``reward_model="regression"`` when not given: this iteration and the last 4.
-DEFAULT_REWARD_HISTORY = 4
+#: The regression's kernels: ``"rbf"`` (squared exponential in the whitened coordinates; the package's) and
+#: ``"linear"`` (Bayesian linear regression on them; experimental, :mod:`sb3_vbppe.experimental`).
+KERNELS = ("rbf", "linear")
+Kernel = Literal["rbf", "linear"]
 #: Fewer points than this: no fit (the fallback).
 MIN_POINTS = 3
 #: Length scales tried for the ``"rbf"`` kernel, in units of the typical whitened distance ``sqrt(D)``: two draws of
@@ -179,74 +168,6 @@ def rank_correlation(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
-@dataclass(frozen=True)
-class RewardEstimate:
-    """Each candidate's ``(r_tilde, v_tilde)`` and what the model reports about the fit."""
-
-    r_tilde: np.ndarray
-    v_tilde: np.ndarray
-    #: the named fallback taken (``None``: the model's own estimate)
-    fallback: str | None = None
-    #: numbers to log (``train/reward_model/<key>``)
-    diagnostics: dict[str, float] = field(default_factory=dict)
-
-
-class RewardHistory(IterationRing):
-    """
-    The regression's data: a ring of the last ``n_iterations`` iterations' candidates ``theta`` and their mean
-    ``fitness``. Its state lives in buffers, so it is saved, loaded and rolled back with the model.
-
-    :param n_iterations: ``N`` >= 1
-    :param population_size: ``J``
-    :param n_params: ``D``
-    """
-
-    theta: th.Tensor
-    fitness: th.Tensor
-
-    def __init__(self, n_iterations: int, population_size: int, n_params: int) -> None:
-        super().__init__(n_iterations, population_size, dict(theta=(n_params,), fitness=()))
-
-    def add(self, theta: np.ndarray, fitness: np.ndarray) -> None:  # type: ignore[override]
-        """Keep one iteration's candidates ``(J, D)`` and mean fitness ``(J,)`` (the oldest iteration drops out)."""
-        super().add(theta=theta, fitness=fitness)
-
-    def data(self) -> tuple[np.ndarray, np.ndarray]:
-        """All kept candidates ``(n, D)`` and mean fitness ``(n,)``, newest iteration first."""
-        slots = self.slots_newest_first()
-        if not slots:
-            return np.zeros((0, self.theta.shape[-1])), np.zeros(0)
-        return self.rows("theta", slots).numpy(), self.rows("fitness", slots).numpy()
-
-
-def pooled_noise_variance(fitness: np.ndarray, common_episodes: bool = False) -> float:
-    """
-    One noise variance of a single episode's fitness, pooled over all candidates (homoscedastic noise).
-
-    Without common random numbers it is the within-candidate variance, ``sum (R_jk - Rbar_j)**2 / (J (K - 1))``; with
-    them (episode ``k`` of every candidate starts from the same state) the part of the spread that all candidates share
-    (episode ``k``'s own difficulty) does not affect their comparison, and it is the residual of the two-way model
-    ``R_jk = a_j + b_k + e_jk``: ``sum (R_jk - Rbar_j - Rbar_k + Rbar)**2 / ((J - 1)(K - 1))``.
-
-    :param fitness: ``(J, K)`` with ``K >= 2`` (and ``J >= 2`` with ``common_episodes``)
-    :param common_episodes: whether episode ``k`` of every candidate shares its initial state
-    """
-    fitness = np.asarray(fitness, dtype=np.float64)
-    residual = fitness - fitness.mean(axis=1, keepdims=True)
-    if common_episodes:
-        residual = residual - residual.mean(axis=0, keepdims=True)
-    return float(np.sum(residual**2)) / noise_dof(fitness.shape, common_episodes)
-
-
-def noise_dof(shape: tuple[int, ...], common_episodes: bool = False) -> int:
-    """
-    The degrees of freedom of :func:`pooled_noise_variance` for a ``(J, K)`` table: ``(J - 1)(K - 1)`` under common
-    random numbers (the two-way residual), else ``J (K - 1)`` (within each candidate).
-    """
-    n_candidates, replicates = shape
-    return (n_candidates - 1) * (replicates - 1) if common_episodes else n_candidates * (replicates - 1)
-
-
 def _fallback(name: str, mean_fitness: np.ndarray, n_points: int) -> RewardEstimate:
     """The named fallback: each candidate's sample mean, ``v_tilde = 0``."""
     return RewardEstimate(mean_fitness.copy(), np.zeros_like(mean_fitness), name, {"n_points": float(n_points)})
@@ -259,10 +180,7 @@ def regression_estimate(
     scale: np.ndarray,
     history: tuple[np.ndarray, np.ndarray] | None = None,
     kernel: Kernel = "rbf",
-    common_episodes: bool = False,
     iteration_offsets: bool = False,
-    noise: tuple[float, int] | None = None,
-    noise_scale: float = 1.0,
 ) -> RewardEstimate:
     """
     ``(r_tilde, v_tilde)`` of this iteration's candidates by the Bayesian reward regression (see the module docstring).
@@ -273,46 +191,24 @@ def regression_estimate(
     :param scale: its scale ``(D,)``
     :param history: earlier iterations' candidates ``(n, D)`` and mean fitness ``(n,)`` (``None``: none)
     :param kernel: one of :data:`KERNELS`
-    :param common_episodes: episode ``k`` of every candidate shares its initial state (common random numbers; used by
-        ``"independent"``'s noise estimate)
-    :param iteration_offsets: (``"rbf"``, ``"linear"``) give each iteration its own fixed offset: every iteration's
+    :param iteration_offsets: (experimental) give each iteration its own fixed offset: every iteration's
         mean fitness is subtracted from its candidates' before the fit, so only the comparisons within an iteration
         inform it. Under common random numbers all candidates of an iteration share their episodes' initial states,
         whose effect on the return is the same for all of them and differs between iterations; without offsets, the
         regression reads that difference as noise (or as signal). The history then has ``len(old_fitness) / J`` whole
         iterations of ``J = len(theta)`` rows each.
-    :param noise: (``"independent"``) the noise variance of one episode and its degrees of freedom when they come from
-        elsewhere than this iteration's replicates (noise probes, or pooled over iterations:
-        :mod:`sb3_vbppe.common.noise_probes`); ``None``: :func:`pooled_noise_variance` of ``fitness``
-    :param noise_scale: (``"independent"``) the factor on the noise in ``v_tilde = noise_scale * sigma**2 / K``
     """
     fitness = np.asarray(fitness, dtype=np.float64)
     mean_fitness = fitness.mean(axis=1)
     n_current, replicates = fitness.shape
     old_theta, old_fitness = history if history is not None else (np.zeros((0, theta.shape[1])), np.zeros(0))
-    if iteration_offsets and kernel in ("rbf", "linear"):
+    if iteration_offsets:
         old_fitness = np.asarray(old_fitness, dtype=np.float64).reshape(-1, n_current)
         old_fitness = (old_fitness - old_fitness.mean(axis=1, keepdims=True)).reshape(-1)
     # The current iteration's offset is its mean, taken out for the fit and added back to r_tilde.
     offset = float(mean_fitness.mean()) if iteration_offsets else 0.0
     y = np.concatenate([mean_fitness - offset, old_fitness])
     n_points = y.shape[0]
-    if kernel == "none":
-        return RewardEstimate(mean_fitness.copy(), np.zeros_like(mean_fitness), None, {"n_points": float(n_current)})
-    if kernel == "independent":
-        if noise is None:
-            if replicates < 2 or (common_episodes and n_current < 2):
-                return _fallback("no_replicates", mean_fitness, n_current)
-            noise = (pooled_noise_variance(fitness, common_episodes), noise_dof(fitness.shape, common_episodes))
-        variance, dof = noise
-        if not math.isfinite(variance):
-            return _fallback("non_finite", mean_fitness, n_current)
-        return RewardEstimate(
-            mean_fitness.copy(),
-            np.full_like(mean_fitness, noise_scale * variance / replicates),
-            None,
-            {"n_points": float(n_current), "noise_std": math.sqrt(variance), "noise_dof": float(dof)},
-        )
     if n_points < MIN_POINTS:
         return _fallback("too_few_points", mean_fitness, n_points)
     shift, spread = float(y.mean()), float(y.std())
