@@ -87,8 +87,9 @@ def test_a_failed_save_leaves_the_previous_file(tmp_path, trained, monkeypatch):
 def test_a_save_killed_at_any_moment_leaves_a_loadable_file(tmp_path, trained):
     """
     A forked child saves two models in turn to one path, without end; it is SIGKILLed at random moments. After each
-    kill the file loads and is one of the two models, whole. A temporary file left behind shows that a kill landed in
-    the middle of a save (the case atomic saves are for); the test goes on until three did.
+    kill the file loads and is one of the two models, whole, and at most one temporary file is left beside it, however
+    many kills came before (the next save takes it over). A temporary file left behind shows that a kill landed in the
+    middle of a save (the case atomic saves are for); the test goes on until five did.
     """
     path = tmp_path / "model.zip"
     models = [make(VBPPE), trained]
@@ -113,12 +114,38 @@ def test_a_save_killed_at_any_moment_leaves_a_loadable_file(tmp_path, trained):
         state = search_state(loaded)
         assert any(all(th.equal(state[k], s[k]) for k in s) for s in states)
         left = leftovers(tmp_path)
+        assert left in ([], [".model.zip.tmp"]), left
         torn += len(left)
-        for name in left:
-            (tmp_path / name).unlink()
-        if torn >= 3:
+        if torn >= 5:
             break
-    assert torn >= 3, "no kill landed inside a save: the test did not test atomicity"
+    assert torn >= 5, "too few kills landed inside a save: the test did not test atomicity"
+    models[0].save(path)  # the next save takes the temporary file over and leaves none
+    assert leftovers(tmp_path) == []
+
+
+def test_concurrent_saves_to_one_path_each_replace_it_whole(tmp_path, trained):
+    """Two processes saving different models to one path at once: the file is always one of them, whole."""
+    path = tmp_path / "model.zip"
+    models = [make(VBPPE), trained]
+    states = [search_state(m) for m in models]
+    children = []
+    for i in range(2):
+        pid = os.fork()
+        if pid == 0:
+            code = 1
+            try:
+                for _ in range(15):
+                    models[i].save(path)
+                code = 0
+            finally:
+                os._exit(code)
+        children.append(pid)
+    for pid in children:
+        _, status = os.waitpid(pid, 0)
+        assert status == 0
+    state = search_state(VBPPE.load(path))
+    assert any(all(th.equal(state[k], s[k]) for k in s) for s in states)
+    assert leftovers(tmp_path) == []
 
 
 # --- bad files: one ModelFileError (a ValueError) naming the file and the problem ----------------------------------

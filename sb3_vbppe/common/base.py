@@ -285,6 +285,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self._make_policy()
         n_params = self.policy.n_params
         self.reward_model.bind(self._reward_model_context(n_params))
+        #: the reward model's state modules, under one name for SB3's state-dict path (the model itself is pickled)
+        self.reward_model_state = nn.ModuleDict(self.reward_model.state_modules())
         if self.env is not None:
             self._check_n_envs(self.env)
         #: the entropy coefficient actually used
@@ -324,10 +326,11 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     def _search_state_modules(self) -> dict[str, nn.Module]:
         """
         The modules besides the distribution and the generator that belong to the search state (saved, rolled back),
-        by the attribute path SB3's state-dict path resolves: the reuse buffer and the reward model's state.
+        by attribute name: the reuse buffer and the reward model's state (:attr:`reward_model_state`).
         """
         modules: dict[str, nn.Module] = {} if self.reuse_buffer is None else {"reuse_buffer": self.reuse_buffer}
-        modules |= {f"reward_model.{name}": module for name, module in self.reward_model.state_modules().items()}
+        if len(self.reward_model_state):
+            modules["reward_model_state"] = self.reward_model_state
         return modules
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -19,6 +19,7 @@ spelling (``reward_model="regression"``, ``reward_history``, ``reward_model_kwar
 
 from __future__ import annotations
 
+import ast
 import math
 import warnings
 from typing import Any
@@ -37,7 +38,7 @@ from sb3_vbppe.common.reward_model import (
 )
 from sb3_vbppe.common.ring import IterationRing
 from sb3_vbppe.common.validation import check_int, check_real
-from sb3_vbppe.vbppe.gaussian_process import Kernel, regression_estimate
+from sb3_vbppe.vbppe.gaussian_process import KERNELS, Kernel, regression_estimate
 from sb3_vbppe.vbppe.noise import NoiseHistory, noise_dof, noise_sums, pooled_noise_variance
 
 #: :class:`GaussianProcess`'s ``history`` when not given: this iteration and the last 4.
@@ -242,6 +243,37 @@ class GaussianProcess(RewardModel):
         return estimate
 
 
+class ExperimentalGaussianProcess(GaussianProcess):
+    """
+    :class:`GaussianProcess` with the options that measured as losing; public as
+    :class:`sb3_vbppe.experimental.ExperimentalGaussianProcess` only (see :mod:`sb3_vbppe.experimental`).
+
+    :param history: ``N`` >= 0, the earlier iterations it also fits on
+    :param kernel: ``"rbf"`` (squared exponential, the package's) or ``"linear"`` (Bayesian linear regression on the
+        whitened parameters)
+    :param iteration_offsets: give each iteration its own fixed offset: every iteration's mean fitness is taken out
+        before the fit, so only the comparisons within an iteration inform it (what common random numbers would call
+        for)
+    """
+
+    def __init__(self, history: int = DEFAULT_HISTORY, kernel: Kernel = "rbf", iteration_offsets: bool = False) -> None:
+        super().__init__(history)
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
+        if not isinstance(iteration_offsets, bool):
+            raise TypeError(f"iteration_offsets must be a bool, got {iteration_offsets!r}")
+        self._kernel = kernel
+        self._iteration_offsets = iteration_offsets
+
+    def _arguments(self) -> dict[str, Any]:
+        arguments = super()._arguments()
+        if self._kernel != "rbf":
+            arguments["kernel"] = self._kernel
+        if self._iteration_offsets:
+            arguments["iteration_offsets"] = True
+        return arguments
+
+
 #: The 0.2.0 reward models (``reward_model=<str>``) and the keys of their ``reward_model_kwargs``.
 REWARD_MODELS_020 = ("replicates", "regression")
 _KERNELS_020 = ("rbf", "linear", "independent", "none")
@@ -292,13 +324,42 @@ def from_020_spelling(
         )
     history = DEFAULT_HISTORY if reward_history is None else reward_history
     if kernel == "linear" or offsets:
-        from sb3_vbppe.experimental import ExperimentalGaussianProcess
-
         return ExperimentalGaussianProcess(history=history, kernel=kernel, iteration_offsets=offsets)
     return GaussianProcess(history=history)
 
 
+def reward_model_classes() -> dict[str, type[RewardModel]]:
+    """The reward models by class name (the experimental one included), for :func:`parse_reward_model`."""
+    classes: list[type[RewardModel]] = [Replicates, SampleMean, PooledNoise, GaussianProcess, ExperimentalGaussianProcess]
+    return {cls.__name__: cls for cls in classes}
+
+
+def parse_reward_model(text: str) -> RewardModel:
+    """
+    A reward model from its ``repr``, e.g. ``"PooledNoise(probes=4, pool=10, scale=0.03)"``: how a hyperparameter file
+    (the RL Zoo's yml) writes one. Only the classes of :func:`reward_model_classes` with literal keyword arguments are
+    accepted; nothing is evaluated.
+
+    :raises ValueError: if ``text`` is not such a call
+    """
+    allowed = reward_model_classes()
+    try:
+        call = ast.parse(text.strip(), mode="eval").body
+        if not (isinstance(call, ast.Call) and isinstance(call.func, ast.Name) and not call.args):
+            raise ValueError
+        kwargs = {keyword.arg: ast.literal_eval(keyword.value) for keyword in call.keywords if keyword.arg is not None}
+        if len(kwargs) != len(call.keywords) or call.func.id not in allowed:
+            raise ValueError
+    except (SyntaxError, ValueError) as error:
+        raise ValueError(
+            f"reward_model={text!r} is neither a reward model's spelling (one of {sorted(allowed)} called with literal "
+            f"keyword arguments, e.g. 'PooledNoise(probes=4)') nor a 0.2.0 name {REWARD_MODELS_020}"
+        ) from error
+    model: RewardModel = allowed[call.func.id](**kwargs)
+    return model
+
+
 def spelling_of(model: RewardModel) -> str:
     """How to construct ``model``: its ``repr`` with the import it needs, for messages."""
-    module = "sb3_vbppe.experimental" if type(model).__module__ == "sb3_vbppe.experimental" else "sb3_vbppe.vbppe"
+    module = "sb3_vbppe.experimental" if isinstance(model, ExperimentalGaussianProcess) else "sb3_vbppe.vbppe"
     return f"reward_model={model!r} (from {module} import {type(model).__name__})"

@@ -19,14 +19,21 @@ from sb3_vbppe.common.normal_gamma import EQ6_SCALES, Eq6Scale, NormalGammaPrior
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy
 from sb3_vbppe.common.reward_model import RewardModel, RewardModelContext
 from sb3_vbppe.rollout.evaluator import Evaluator
-from sb3_vbppe.vbppe.reward_models import Replicates, from_020_spelling, spelling_of
+from sb3_vbppe.vbppe.reward_models import (
+    REWARD_MODELS_020,
+    Replicates,
+    from_020_spelling,
+    parse_reward_model,
+    spelling_of,
+)
 
 SelfVBPPE = TypeVar("SelfVBPPE", bound="VBPPE")
 
 #: The 0.2.0 arguments that ``reward_model=<RewardModel>`` replaces (accepted in 0.3.0 with a ``DeprecationWarning``)
 DEPRECATED_ARGUMENTS = ("reward_history", "reward_model_kwargs")
-#: Their torch state names in files saved by 0.2.0, and where the state lives now
-_STATE_NAMES_020 = {"reward_buffer": "reward_model.reward_buffer", "noise_buffer": "reward_model.noise_buffer"}
+#: The reward models' torch state in files saved by 0.2.0: one module per name at the top level (now the modules of
+#: ``reward_model_state`` of these names)
+_STATE_NAMES_020 = ("reward_buffer", "noise_buffer")
 
 
 def reward_model_argument(
@@ -53,6 +60,8 @@ def reward_model_argument(
         return reward_model
     if reward_model is None and not deprecated:
         return Replicates()
+    if isinstance(reward_model, str) and reward_model not in REWARD_MODELS_020 and not deprecated:
+        return parse_reward_model(reward_model)  # a model's repr, as a hyperparameter file writes it
     if reward_model is not None and not isinstance(reward_model, str):
         raise TypeError(
             f"reward_model must be a RewardModel (e.g. Replicates(), PooledNoise(), GaussianProcess()), "
@@ -239,13 +248,20 @@ class VBPPE(ParameterExplorationAlgorithm):
         exact_match: bool = True,
         device: th.device | str = "auto",
     ) -> None:
-        # Files saved by 0.2.0 keep the reward model's state at the top level, under names of its own.
-        if isinstance(load_path_or_dict, dict):
-            expected = set(self._get_torch_save_params()[0])
-            renamed = {_STATE_NAMES_020.get(name, name): value for name, value in load_path_or_dict.items()}
-            load_path_or_dict = {
-                name: value for name, value in renamed.items() if name in expected or name not in _STATE_NAMES_020.values()
+        # Files saved by 0.2.0 keep the reward model's state at the top level, one module per name.
+        if isinstance(load_path_or_dict, dict) and set(_STATE_NAMES_020) & set(load_path_or_dict):
+            params = dict(load_path_or_dict)
+            kept = set(self.reward_model.state_modules())
+            state = {
+                f"{name}.{key}": value
+                for name in _STATE_NAMES_020
+                if name in kept
+                for key, value in params.get(name, {}).items()  # type: ignore[union-attr]
             }
+            params = {name: value for name, value in params.items() if name not in _STATE_NAMES_020}
+            if state:
+                params["reward_model_state"] = state  # type: ignore[assignment]
+            load_path_or_dict = params
         super().set_parameters(load_path_or_dict, exact_match, device)
 
     def _make_search_distribution(self, n_params: int) -> SearchDistribution:

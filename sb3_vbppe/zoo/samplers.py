@@ -34,6 +34,8 @@ from typing import TYPE_CHECKING, Any
 from torch import nn
 
 from sb3_vbppe.common.normal_gamma import NormalGammaPrior, check_episodes_for_prior
+from sb3_vbppe.common.reward_model import RewardModel, SampleMean
+from sb3_vbppe.vbppe.reward_models import DEFAULT_HISTORY, GaussianProcess, PooledNoise, Replicates, from_020_spelling
 
 if TYPE_CHECKING:
     import optuna
@@ -88,21 +90,18 @@ NET_ARCHS: dict[str, list[int]] = {"linear": [], "small": [16], "medium": [32, 3
 NORMALIZE_OBSERVATIONS = (False, True)
 #: Whether to draw the candidates in mirrored pairs (``mirrored_sampling``; an odd ``population_size`` is rounded up).
 MIRRORED_SAMPLING = (False, True)
-#: VBPPE's reward models (``reward_model``). With ``"regression"`` ``K`` is searched from 1 (parameter
-#: ``regression_eval_episodes``), with its history (``reward_history``) and kernel (``regression_kernel``).
-REWARD_MODELS = ("replicates", "regression")
-#: ``reward_history`` of the regression: this iteration alone up to it and the last 8.
+#: VBPPE's reward models (``reward_model``, by name: :data:`REWARD_MODEL_NAMES`). All but ``"replicates"`` work from
+#: one episode per candidate, so with them ``K`` is searched from 1 (parameter ``any_eval_episodes``).
+REWARD_MODEL_NAMES = ("replicates", "sample_mean", "pooled_noise", "gaussian_process")
+#: :class:`~sb3_vbppe.vbppe.reward_models.GaussianProcess`'s ``history``: this iteration alone up to it and the last 8.
 REWARD_HISTORY_RANGE = (0, 8)
-#: Kernels of the regression: all of them, the two that do not smooth across candidates (``"independent"``, ``"none"``)
-#: included, as they did best on Pendulum (``benchmarks/results/reward_model.md``).
-REGRESSION_KERNELS = ("rbf", "linear", "independent", "none")
-#: With the ``"independent"`` kernel, its noise options (:mod:`sb3_vbppe.common.noise_probes`): the factor on the noise
-#: (``noise_scale``, log-uniform: 3% of it did best on Pendulum, ``benchmarks/results/reward_model.md``, up to the
-#: honest 1), the iterations it is pooled over (``noise_pool``; the Pendulum runs pooled 10), and at ``K = 1`` the probe
-#: episodes per iteration (``noise_probes``, 0: none, so ``v_tilde = 0``; Pendulum's runs used 4).
+#: :class:`~sb3_vbppe.vbppe.reward_models.PooledNoise`'s options: the factor on the noise (``noise_scale``, log-uniform:
+#: 3% of it did best on Pendulum, ``benchmarks/results/reward_model.md``, up to the honest 1), the iterations it is
+#: pooled over (``noise_pool``; the Pendulum runs pooled 10), and at ``K = 1`` the probe episodes per iteration
+#: (``noise_probes``; Pendulum's runs used 4).
 NOISE_SCALE_RANGE = (0.01, 1.0)
 NOISE_POOL_RANGE = (1, 10)
-NOISE_PROBES = (0, 2, 4, 8)
+NOISE_PROBES = (2, 4, 8)
 #: ``common_random_numbers`` is not searched: in process it needs ``n_envs = J * K``, which the zoo's ``n_envs`` fixes
 #: before the trial samples ``J`` and ``K``; set it in the hyperparameter file where it applies.
 #: The activation of the hidden layers, not searched: tanh, as in the paper and the shipped entries.
@@ -120,13 +119,11 @@ def convert_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     """
     params = dict(sampled_params)
     name = params.pop("net_arch")
-    if "regression_eval_episodes" in params:
-        params["n_eval_episodes"] = params.pop("regression_eval_episodes")
-    if "regression_kernel" in params:
-        params["reward_model_kwargs"] = {"kernel": params.pop("regression_kernel")}
-        for key in ("noise_probes", "noise_scale", "noise_pool"):
-            if key in params:
-                params["reward_model_kwargs"][key] = params.pop(key)
+    for key in ("any_eval_episodes", "regression_eval_episodes"):  # the second: trials stored by 0.2.0
+        if key in params:
+            params["n_eval_episodes"] = params.pop(key)
+    if "reward_model" in params:
+        params["reward_model"] = _reward_model(params)
     if params.get("mirrored_sampling") and params["population_size"] % 2:
         params["population_size"] += 1
     # The sampled network decides the policy too (it overrides the hyperparameter file's `policy`).
@@ -164,24 +161,42 @@ def sample_vbppe_params(trial: optuna.Trial, n_actions: int, n_envs: int, additi
     :param n_envs: number of training envs of the trial; the space keeps ``population_size * n_eval_episodes >= n_envs``
     :param additional_args: the zoo's extra information (unused)
     :return: ``population_size``, ``n_eval_episodes``, ``kl_bound``, ``ess_fraction``, ``init_std``,
-        ``normalize_observations``, ``mirrored_sampling``, ``reward_model`` (with ``"regression"`` also
-        ``reward_history`` and ``reward_model_kwargs``, with ``"independent"`` its noise options), ``policy_kwargs``
+        ``normalize_observations``, ``mirrored_sampling``, ``reward_model`` (an object of
+        :mod:`sb3_vbppe.vbppe.reward_models`, with its options), ``policy_kwargs``
     """
-    reward_model = trial.suggest_categorical("reward_model", list(REWARD_MODELS))
+    reward_model = trial.suggest_categorical("reward_model", list(REWARD_MODEL_NAMES))
     if reward_model == "replicates":
         return convert_params({"reward_model": reward_model, **_sample_common(trial, n_envs, VBPPE_MIN_EVAL_EPISODES)})
-    # The regression works from one episode per candidate; its K has a parameter of its own (another range).
+    # The other models work from one episode per candidate; their K has a parameter of its own (another range).
     params = _sample_common(trial, n_envs, MAX_EVAL_EPISODES)
     lowest = max(1, math.ceil(n_envs / params["population_size"]))
-    params["regression_eval_episodes"] = trial.suggest_int("regression_eval_episodes", lowest, MAX_EVAL_EPISODES, log=True)
-    params["reward_history"] = trial.suggest_int("reward_history", *REWARD_HISTORY_RANGE)
-    params["regression_kernel"] = trial.suggest_categorical("regression_kernel", list(REGRESSION_KERNELS))
-    if params["regression_kernel"] == "independent":
+    params["any_eval_episodes"] = trial.suggest_int("any_eval_episodes", lowest, MAX_EVAL_EPISODES, log=True)
+    if reward_model == "gaussian_process":
+        params["reward_history"] = trial.suggest_int("reward_history", *REWARD_HISTORY_RANGE)
+    if reward_model == "pooled_noise":
         params["noise_scale"] = trial.suggest_float("noise_scale", *NOISE_SCALE_RANGE, log=True)
         params["noise_pool"] = trial.suggest_int("noise_pool", *NOISE_POOL_RANGE)
-        if params["regression_eval_episodes"] == 1:
+        if params["any_eval_episodes"] == 1:
             params["noise_probes"] = trial.suggest_categorical("noise_probes", list(NOISE_PROBES))  # <= J (>= 16)
     return convert_params({"reward_model": reward_model, **params})
+
+
+def _reward_model(params: dict[str, Any]) -> RewardModel:
+    """The reward model of a trial's raw parameters (its options popped from ``params``)."""
+    name = params.pop("reward_model")
+    if "regression_kernel" in params:  # a trial stored by 0.2.0
+        kwargs = {"kernel": params.pop("regression_kernel")}
+        kwargs |= {key: params.pop(key) for key in ("noise_probes", "noise_scale", "noise_pool") if key in params}
+        return from_020_spelling(name, params.pop("reward_history", None), kwargs)
+    if name == "sample_mean":
+        return SampleMean()
+    if name == "pooled_noise":
+        return PooledNoise(
+            probes=params.pop("noise_probes", 0), pool=params.pop("noise_pool", 1), scale=params.pop("noise_scale", 1.0)
+        )
+    if name == "gaussian_process":
+        return GaussianProcess(history=params.pop("reward_history", DEFAULT_HISTORY))
+    return Replicates()
 
 
 def sample_ephe_rw_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
