@@ -158,7 +158,8 @@ def breakdown(algo: type[ParameterExplorationAlgorithm], iterations: int) -> dic
     dist.update = timer.wrap("update: distribution", dist.update)  # type: ignore[method-assign]
     dist.sample = timer.wrap("update: sampling", dist.sample)  # type: ignore[method-assign]
     dist.log_prob = timer.wrap("update: sampling", dist.log_prob)  # type: ignore[method-assign]
-    model._reward_estimate = timer.wrap("update: reward posterior", model._reward_estimate)  # type: ignore[method-assign]
+    reward_model = model.reward_model
+    reward_model.estimate = timer.wrap("update: reward posterior", reward_model.estimate)  # type: ignore[method-assign]
     try:
         start = time.perf_counter()
         clock = EachIteration(lambda model: timer.add("rollout (all)", model.last_iteration.rollout_seconds))

@@ -45,7 +45,8 @@ def train_and_score(algo: str, env_id: str, params: dict[str, Any], seed: int, s
 
 def entry_params(algo: str, env_id: str) -> dict[str, Any]:
     """The packaged entry of ``env_id`` as raw parameters of the search space (:mod:`sb3_vbppe.zoo.samplers`)."""
-    from sb3_vbppe.common.reward_models import DEFAULT_REWARD_HISTORY
+    from sb3_vbppe.vbppe import GaussianProcess, PooledNoise, Replicates, SampleMean
+    from sb3_vbppe.vbppe.vbppe import DEPRECATED_ARGUMENTS, reward_model_argument
     from sb3_vbppe.zoo import load_entry
     from sb3_vbppe.zoo.samplers import NET_ARCHS
 
@@ -63,11 +64,24 @@ def entry_params(algo: str, env_id: str) -> dict[str, Any]:
     if algo == "ephe_rw":
         params["min_std"] = entry["min_std"]
         return params
-    params["reward_model"] = entry.get("reward_model", "replicates")
-    if params["reward_model"] == "regression":  # the regression's K and options have parameters of their own
-        params["regression_eval_episodes"] = params.pop("n_eval_episodes")
-        params["reward_history"] = entry.get("reward_history", DEFAULT_REWARD_HISTORY)
-        params["regression_kernel"] = entry.get("reward_model_kwargs", {}).get("kernel", "rbf")
+    model = reward_model_argument(entry.get("reward_model"), {k: entry[k] for k in DEPRECATED_ARGUMENTS if k in entry})
+    names = {
+        Replicates: "replicates",
+        SampleMean: "sample_mean",
+        PooledNoise: "pooled_noise",
+        GaussianProcess: "gaussian_process",
+    }
+    if type(model) not in names:
+        raise ValueError(f"the {env_id} entry's reward model {model!r} is not in the search space {sorted(names.values())}")
+    params["reward_model"] = names[type(model)]
+    if not isinstance(model, Replicates):  # the other models' K has a parameter of its own (another range)
+        params["any_eval_episodes"] = params.pop("n_eval_episodes")
+    if isinstance(model, GaussianProcess):
+        params["reward_history"] = model.history
+    if isinstance(model, PooledNoise):
+        params |= {"noise_scale": model.scale, "noise_pool": model.pool}
+        if model.probes:
+            params["noise_probes"] = model.probes
     return params
 
 

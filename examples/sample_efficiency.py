@@ -2,6 +2,7 @@
 
 from sb3_vbppe import VBPPE
 from sb3_vbppe.envs import make_vec_pendulum
+from sb3_vbppe.vbppe import PooledNoise, SampleMean
 
 # Replicates only (the paper's reward posterior), J = 26, K = 13: the most robust setting of sample_efficiency.md
 model = VBPPE("MlpPolicy", make_vec_pendulum(26 * 13, seed=0), n_eval_episodes=13, seed=0)
@@ -18,9 +19,7 @@ probed = VBPPE(
     n_eval_episodes=1,
     ess_fraction=0.3,
     kl_bound=1.0,
-    reward_model="regression",
-    reward_history=0,
-    reward_model_kwargs=dict(kernel="independent", noise_probes=4, noise_pool=10, noise_scale=0.03),
+    reward_model=PooledNoise(probes=4, pool=10, scale=0.03),
     common_random_numbers=True,
     seed=0,
 )
@@ -34,9 +33,7 @@ steady = VBPPE(
     population_size=52,
     n_eval_episodes=1,
     ess_fraction=0.3,
-    reward_model="regression",
-    reward_history=0,
-    reward_model_kwargs=dict(kernel="none"),
+    reward_model=SampleMean(),
     common_random_numbers=True,
     seed=0,
 )
@@ -48,9 +45,7 @@ fast = VBPPE(
     "MlpPolicy",
     make_vec_pendulum(26, seed=0),
     n_eval_episodes=1,
-    reward_model="regression",
-    reward_history=0,
-    reward_model_kwargs=dict(kernel="none"),
+    reward_model=SampleMean(),
     common_random_numbers=True,
     seed=0,
 )

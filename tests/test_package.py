@@ -115,17 +115,14 @@ def _package_imports() -> dict[str, set[str]]:
 
 
 def test_no_import_cycles():
-    """Not even through TYPE_CHECKING or function-level imports, except the deprecated shims' lazy ones."""
+    """Not even through TYPE_CHECKING or function-level imports."""
     graph = _package_imports()
-    shims = {"sb3_vbppe.common.rollout", "sb3_vbppe.common.evaluation"}  # import the algorithm lazily, for 0.2.0 callers
     state: dict[str, int] = {}
     cycles = []
 
     def visit(node: str, path: list[str]) -> None:
         state[node] = 1
         for target in sorted(graph[node]):
-            if node in shims:
-                continue
             if state.get(target) == 1:
                 cycles.append([*path[path.index(target) :], target] if target in path else [node, target])
             elif target not in state:
@@ -148,26 +145,23 @@ def test_the_engine_does_not_import_the_algorithms():
             assert not [t for t in targets if t.startswith(algorithm) or t.startswith("sb3_vbppe.distributed")], module
 
 
-# --- names kept for one release ----------------------------------------------------------------------------------------
+# --- names removed in 0.3.0 ----------------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize(
-    ("old", "name", "new"),
+    "old",
     [
-        ("sb3_vbppe.common.batched", "BatchedNetwork", "sb3_vbppe.rollout"),
-        ("sb3_vbppe.common.rollout", "EpisodeScheduler", "sb3_vbppe.rollout"),
-        ("sb3_vbppe.common.evaluation", "Evaluator", "sb3_vbppe.rollout"),
-        ("sb3_vbppe.common.evaluation", "PopulationResult", "sb3_vbppe.rollout"),
-        ("sb3_vbppe.common.evaluation", "job_seeds", "sb3_vbppe.rollout"),
-        ("sb3_vbppe.distributed.jobs", "run_jobs", "sb3_vbppe.rollout"),
-        ("sb3_vbppe.distributed.jobs", "make_slots", "sb3_vbppe.rollout"),
+        "sb3_vbppe.common.batched",
+        "sb3_vbppe.common.rollout",
+        "sb3_vbppe.common.evaluation",
+        "sb3_vbppe.distributed.jobs",
+        "sb3_vbppe.common.reward_models",
+        "sb3_vbppe.common.noise_probes",
     ],
 )
-def test_moved_names_warn_and_still_work(old, name, new):
+def test_the_020_modules_are_gone(old):
+    """The 0.2.0 shims went in 0.3.0 (CHANGELOG, breaking changes): their names live in sb3_vbppe.rollout."""
     import importlib
 
-    with pytest.warns(DeprecationWarning, match=f"{old}.{name} moved"):
-        value = getattr(importlib.import_module(old), name)
-    assert value is getattr(importlib.import_module(new), name)
-    with pytest.raises(AttributeError, match="no attribute"):
-        _ = importlib.import_module(old).no_such_name
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module(old)

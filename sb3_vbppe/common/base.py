@@ -3,13 +3,13 @@ Shared machinery of VBPPE and EPHE-RW: one iteration of Algorithm 1 as an SB3 ``
 
 Per iteration (Algorithm 1, lines 2-13): sample ``J`` candidates from the search distribution, evaluate each for ``K``
 episodes (an :class:`~sb3_vbppe.rollout.evaluator.Evaluator` of the rollout engine), estimate each candidate's mean return
-(:meth:`ParameterExplorationAlgorithm._reward_estimate`, the one place the two algorithms differ besides the
+(a :class:`~sb3_vbppe.common.reward_model.RewardModel`, the one place the two algorithms differ besides the
 distribution), solve for ``beta`` and ``c1`` (:func:`~sb3_vbppe.common.temperature.solve_temperature`), update the
 search distribution with weights ``w = J * w_tilde`` and draw a new acting ensemble. What the iteration did is then
 public as ``model.last_iteration`` (an :class:`~sb3_vbppe.common.record.IterationRecord`), and callbacks derived from
 :class:`~sb3_vbppe.common.record.IterationCallback` hear of it.
 
-An iteration is atomic for the search: a callback that stops training, a KeyboardInterrupt or an error during it
+An iteration is atomic for the search (:class:`~sb3_vbppe.common.transaction.IterationTransaction`): a callback that stops training, a KeyboardInterrupt or an error during it
 leaves the search state (distribution, generator, acting ensemble, iteration count) exactly as it was after the last
 completed iteration, and a save made during it (e.g. by ``CheckpointCallback``) stores that state, so resuming from it
 repeats the interrupted iteration exactly. ``num_timesteps`` is SB3's: the number of environment steps taken, stopped
