@@ -41,6 +41,7 @@ import argparse
 import faulthandler
 import hashlib
 import json
+import logging
 import platform
 import random
 import re
@@ -150,7 +151,7 @@ def child(folder: Path, iterations: int, config: str, seed: int, ray_address: st
 
         from sb3_vbppe.distributed import RayEvaluator
 
-        ray.init(address=ray_address, log_to_driver=False, logging_level="ERROR")
+        ray.init(address=ray_address, log_to_driver=False, logging_level=logging.ERROR)
         vectorized = config == "paper"
         evaluator = RayEvaluator(
             "Pendulum-v1",
@@ -253,7 +254,7 @@ def run_learner(args: argparse.Namespace) -> None:
     if args.ray:
         import ray
 
-        ray.init(num_cpus=4, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+        ray.init(num_cpus=4, include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR)
         address = ray.get_runtime_context().gcs_address
     where = "ray" if args.ray else "in_process"
     base = args.output / f"learner_{where}_{args.config}_seed{args.seed}"
@@ -544,7 +545,7 @@ def soak_model(evaluator: Any, seed: int) -> VBPPE:
     )
 
 
-SOAK_LAYOUT = dict(num_workers=2, envs_per_worker=8, vectorized=True, chunks_per_worker=2)
+SOAK_LAYOUT: dict[str, Any] = dict(num_workers=2, envs_per_worker=8, vectorized=True, chunks_per_worker=2)
 
 
 def run_soak(args: argparse.Namespace) -> None:
@@ -563,12 +564,12 @@ def run_soak(args: argparse.Namespace) -> None:
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 2, "include_dashboard": False})
     second = cluster.add_node(num_cpus=1)
     cluster.wait_for_nodes()
-    ray.init(address=cluster.address, log_to_driver=False, logging_level="ERROR")
+    ray.init(address=cluster.address, log_to_driver=False, logging_level=logging.ERROR)
     if before is None:
         current.unlink(missing_ok=True)
     else:
         current.write_text(before)
-    layout = dict(SOAK_LAYOUT, max_restarts=100_000, max_task_retries=100_000, timeout=300.0)
+    layout: dict[str, Any] = dict(SOAK_LAYOUT, max_restarts=100_000, max_task_retries=100_000, timeout=300.0)
     evaluator = RayEvaluator("Pendulum-v1", **layout)
     nodes = ray.get([w.node_id.remote() for w in evaluator.workers])
     print(f"workers on {len(set(nodes))} nodes", flush=True)

@@ -84,7 +84,7 @@ def variant_kwargs(name: str) -> dict[str, Any]:
     share of the candidates' spread and ``X`` split weights; without ``N``, ``Gindependent`` with ``P<m>``, ``V<x>``
     and ``U<n>`` is the package's option (``reward_model_kwargs`` ``noise_probes``, ``noise_scale``, ``noise_pool``,
     e.g. ``vbppe_J52_K1_R0_Gindependent_C_E0.3_D1_P4_V0.03_U10``); ``Q<n>``
-    makes it the prototype :class:`benchmarks.action_kernel.ActionKernelVBPPE` (the regression's kernel on the
+    makes it the prototype :class:`benchmarks.research.action_kernel.ActionKernelVBPPE` (the regression's kernel on the
     actions at ``n`` fixed states; with ``R<n>``) (see :func:`variant_class`).
     """
     algo, population, episodes, reuse = parse_variant(name)
@@ -159,7 +159,7 @@ def variant_class(name: str) -> type:
     algo = parse_variant(name)[0]
     letters = {token[0] for token in name[len(algo) + 1 :].split("_")}
     if "Q" in letters:
-        from benchmarks.action_kernel import ActionKernelVBPPE
+        from benchmarks.research.action_kernel import ActionKernelVBPPE
 
         return ActionKernelVBPPE
     if "N" in letters:

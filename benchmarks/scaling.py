@@ -31,6 +31,7 @@ workers, from the measured per-iteration costs (see ``expected_efficiency``).
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import platform
 import statistics
@@ -46,7 +47,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from sb3_vbppe import VBPPE
 from sb3_vbppe.envs import make_vec_pendulum
 
-HOPPER = dict(population_size=32, n_eval_episodes=4, init_std=0.5, policy_kwargs=dict(net_arch=[32, 32]))
+HOPPER: dict[str, Any] = dict(population_size=32, n_eval_episodes=4, init_std=0.5, policy_kwargs=dict(net_arch=[32, 32]))
 PENDULUM: dict[str, Any] = dict(policy_kwargs=dict(net_arch=[40, 40], activation_fn=th.nn.Tanh))
 
 
@@ -126,7 +127,7 @@ def measure(case: str, args: argparse.Namespace, repeats: int) -> dict[str, list
         population = 26 if case == "pendulum" else args.pendulum_large_population
         n_envs = population * 26
         evaluator = RayEvaluator("Pendulum-v1", args.workers, envs_per_worker=n_envs // args.workers, vectorized=True)
-        settings = dict(PENDULUM, population_size=population)
+        settings: dict[str, Any] = dict(PENDULUM, population_size=population)
 
         def in_process() -> VBPPE:
             return VBPPE("MlpPolicy", make_vec_pendulum(n_envs, seed=0), seed=0, **settings)
@@ -185,7 +186,7 @@ def main() -> None:
     th.set_num_threads(1)
     import ray
 
-    ray.init(num_cpus=args.workers, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    ray.init(num_cpus=args.workers, include_dashboard=False, logging_level=logging.ERROR, log_to_driver=False)
     lines = [
         "# Scale-out on Ray: in-process engine against RayEvaluator",
         "",
@@ -204,7 +205,7 @@ def main() -> None:
     def ms(runs: list[dict[str, float]], key: str) -> float:
         return statistics.median(r[key] for r in runs) * 1e3
 
-    summary = {}
+    summary: dict[tuple[str, str], dict[str, Any]] = {}
     for case in args.cases:
         results = measure(case, args, args.repeats)
         base = statistics.median(r["rate"] for r in results["in-process"])
@@ -250,8 +251,8 @@ def main() -> None:
             "|---:|---:|---:|---:|",
         ]
         for n_episodes in (64, 128, 256, 1024):
-            cells = [f"{expected_efficiency(per_episode, overhead, update, n_episodes, w):.2f}" for w in (8, 64, 512)]
-            lines.append(f"| {n_episodes} | " + " | ".join(cells) + " |")
+            efficiencies = [f"{expected_efficiency(per_episode, overhead, update, n_episodes, w):.2f}" for w in (8, 64, 512)]
+            lines.append(f"| {n_episodes} | " + " | ".join(efficiencies) + " |")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.write is not None:

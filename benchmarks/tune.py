@@ -45,7 +45,7 @@ def train_and_score(algo: str, env_id: str, params: dict[str, Any], seed: int, s
 
 def entry_params(algo: str, env_id: str) -> dict[str, Any]:
     """The packaged entry of ``env_id`` as raw parameters of the search space (:mod:`sb3_vbppe.zoo.samplers`)."""
-    from sb3_vbppe.vbppe import GaussianProcess, PooledNoise, Replicates, SampleMean
+    from sb3_vbppe.vbppe import GaussianProcess, PooledNoise, Replicates, RewardModel, SampleMean
     from sb3_vbppe.vbppe.vbppe import DEPRECATED_ARGUMENTS, reward_model_argument
     from sb3_vbppe.zoo import load_entry
     from sb3_vbppe.zoo.samplers import NET_ARCHS
@@ -65,15 +65,16 @@ def entry_params(algo: str, env_id: str) -> dict[str, Any]:
         params["min_std"] = entry["min_std"]
         return params
     model = reward_model_argument(entry.get("reward_model"), {k: entry[k] for k in DEPRECATED_ARGUMENTS if k in entry})
-    names = {
+    model_names: dict[type[RewardModel], str] = {
         Replicates: "replicates",
         SampleMean: "sample_mean",
         PooledNoise: "pooled_noise",
         GaussianProcess: "gaussian_process",
     }
-    if type(model) not in names:
-        raise ValueError(f"the {env_id} entry's reward model {model!r} is not in the search space {sorted(names.values())}")
-    params["reward_model"] = names[type(model)]
+    if type(model) not in model_names:
+        choices = sorted(model_names.values())
+        raise ValueError(f"the {env_id} entry's reward model {model!r} is not in the search space {choices}")
+    params["reward_model"] = model_names[type(model)]
     if not isinstance(model, Replicates):  # the other models' K has a parameter of its own (another range)
         params["any_eval_episodes"] = params.pop("n_eval_episodes")
     if isinstance(model, GaussianProcess):

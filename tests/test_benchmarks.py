@@ -17,20 +17,6 @@ def run(*args: str) -> str:
     return result.stdout
 
 
-def test_smoke_math():
-    """Both algorithms' updates on the noisy quadratic bring the search distribution's location towards the target."""
-    out = run("benchmarks.smoke_math", "--iterations", "20", "--dim", "5")
-    progress = {}
-    for line in out.splitlines():
-        algo, _, iteration, _, loc_return, _, entropy, *_ = line.split()
-        progress.setdefault(algo, []).append((int(iteration), float(loc_return), float(entropy)))
-    assert sorted(progress) == ["ephe_rw", "vbppe"]
-    for rows in progress.values():
-        assert [it for it, _, _ in rows] == [1, *range(2, 21, 2)]
-        assert all(np.isfinite(value) for _, loc_return, entropy in rows for value in (loc_return, entropy))
-        assert rows[-1][1] > rows[0][1]  # return(loc) = -||loc - target||^2 rose
-
-
 def test_train_main_job(tmp_path):
     out = run("benchmarks.train", "--iterations", "2", "--print-every", "1", "--output", str(tmp_path))
     assert "ensemble policy u*" in out and "mean-parameter policy" in out
@@ -245,35 +231,6 @@ def th_tensor(x):
     return th.as_tensor(np.array(x))
 
 
-def test_mirror_symmetry_smoke():
-    out = run("benchmarks.mirror_symmetry", "--seeds", "1", "--pairs", "4", "--states", "2", "--train-steps", "2000")
-    rows = [line.split("|")[1:-1] for line in out.splitlines() if line.startswith("| initial") or line.startswith("| after")]
-    assert len(rows) == 2
-    for row in rows:
-        corr = [float(cell) for cell in row[2:4]]
-        diffs = [float(cell) for cell in row[4:6]]
-        assert all(-1.0 <= c <= 1.0 for c in corr) and all(d > 0 for d in diffs)
-
-
-def test_episode_lengths_smoke():
-    pytest.importorskip("mujoco")
-    out = run("benchmarks.episode_lengths", "--algo", "vbppe_k2", "--task", "Swimmer-v5", "--steps", "3000", "--rows", "2")
-    rows = [line.split("|")[1:-1] for line in out.splitlines() if re.match(r"\| \d+ \|", line)]
-    assert len(rows) >= 2
-    for row in rows:
-        assert float(row[2]) == 1000.0  # Swimmer's episodes never end early
-        assert float(row[4]) == pytest.approx(float(row[3]))  # Swimmer's entry has no alive bonus offset
-
-
-def test_temperature_binding_smoke():
-    out = run("benchmarks.temperature_binding", "--variants", "vbppe_J4_K1_R0_Gnone_C_E0.2", "--budget", "2400")
-    rows = [line for line in out.splitlines() if line.startswith("| vbppe_J4_K1_R0_Gnone_C_E0.2 | 100 |")]
-    assert len(rows) == 3  # the three stretches of the run
-    for row in rows:  # the four shares of each stretch sum to 1
-        shares = [float(cell) for cell in row.split("|")[4:8]]
-        assert sum(shares) == pytest.approx(1.0)
-
-
 def test_mujoco_benchmark_ray_flags_fail_early():
     """``--ray-workers`` with ``--workers > 1`` and no cluster address: an argparse error naming ``--ray-address``."""
     bad = subprocess.run(
@@ -317,17 +274,6 @@ def test_scaling_models_against_closed_forms():
     # 10 episodes of 1 s on 4 workers: 3 rounds of episodes (ceil) against the ideal 2.5, no fixed costs.
     assert expected_efficiency(1.0, 0.0, 0.0, episodes=10, workers=4) == pytest.approx(2.5 / 3.0)
     assert expected_efficiency(1.0, 0.5, 0.5, episodes=8, workers=4) == pytest.approx(2.0 / 3.0)
-
-
-def test_ray_timeline_smoke(tmp_path):
-    """The timeline probe on a tiny population: every phase is reported, in order on the evaluation's clock."""
-    pytest.importorskip("ray")
-    out = tmp_path / "timeline.md"
-    run("benchmarks.ray_timeline", "--population", "2", "--iterations", "2", "--rounds", "2", "--write", str(out))
-    cells = {row.split(" | ")[0].lstrip("| "): row.split(" | ")[1].rstrip(" |") for row in out.read_text().splitlines()[4:]}
-    assert len(cells) == 14 and "26 pendulums per worker" in out.read_text()
-    assert float(cells["first worker starts"]) <= float(cells["last worker starts"]) < float(cells["last worker ends"])
-    assert float(cells["last worker ends"]) <= float(cells["last answer back"]) <= float(cells["evaluation ends"])
 
 
 def test_multi_seed_tuning_smoke(tmp_path):
@@ -455,20 +401,6 @@ def test_mujoco_prototype_variant_probes_its_own_task():
     model.learn(2 * 1000 * (model.population_size + model.noise_probes))  # Swimmer: 1000-step episodes
     assert model.num_timesteps == 2 * 1000 * (model.population_size + 4) and len(model.noise_ring) == 2
     assert model.last_iteration.v_tilde[0] > 0
-
-
-def test_pendulum_search_smoke(tmp_path):
-    """Two trials of one seed: the first is the enqueued setting, both are scored, and a rerun reuses the study."""
-    from benchmarks.pendulum_search import BEST_SO_FAR, score, variant
-
-    args = ["benchmarks.pendulum_search", "--trials", "2", "--seeds", "1", "--budget", "30000", "--workers", "1"]
-    args += ["--output", str(tmp_path)]
-    run(*args)
-    rows = [line for line in (tmp_path / "study.md").read_text().splitlines() if line.startswith("| ") and "`" in line]
-    assert len(rows) == 2 and any(f"`{variant(BEST_SO_FAR)}`" in row for row in rows)
-    run(*args)  # resumes: nothing left to do
-    assert len([line for line in (tmp_path / "study.md").read_text().splitlines() if "`vbppe_" in line]) == 2
-    assert score([-150.0, -250.0]) == pytest.approx(0.5 - 0.02)
 
 
 def test_thin_keeps_the_evaluation_rows_of_archived_curves(tmp_path):

@@ -18,6 +18,17 @@ def test_cited_results_files_exist():
     assert not missing, "\n".join(missing)
 
 
+def test_cited_benchmark_commands_exist():
+    """Every ``python -m benchmarks...`` that a page, the README or a results page gives names a module of the tree."""
+    missing = []
+    for page in [*PAGES, ROOT / "README.md", *sorted((ROOT / "benchmarks" / "results").rglob("*.md"))]:
+        for module in re.findall(r"python3? -m (benchmarks(?:\.\w+)*)", page.read_text()):
+            path = ROOT / module.replace(".", "/")
+            if not (path.with_suffix(".py").is_file() or (path / "__init__.py").is_file()):
+                missing.append(f"{page.relative_to(ROOT)}: {module}")
+    assert not missing, "\n".join(missing)
+
+
 def test_included_and_literal_files_exist():
     """The ``{include}`` and ``{literalinclude}`` targets (results pages, examples) resolve from their page."""
     missing = []

@@ -9,8 +9,9 @@ search distribution with weights ``w = J * w_tilde`` and draw a new acting ensem
 public as ``model.last_iteration`` (an :class:`~sb3_vbppe.common.record.IterationRecord`), and callbacks derived from
 :class:`~sb3_vbppe.common.record.IterationCallback` hear of it.
 
-An iteration is atomic for the search (:class:`~sb3_vbppe.common.transaction.IterationTransaction`): a callback that stops training, a KeyboardInterrupt or an error during it
-leaves the search state (distribution, generator, acting ensemble, iteration count) exactly as it was after the last
+An iteration is atomic for the search (:class:`~sb3_vbppe.common.transaction.IterationTransaction`): a callback that
+stops training, a KeyboardInterrupt or an error during it leaves the search state (distribution, generator, acting
+ensemble, iteration count, the reward model's and the step control's state) exactly as it was after the last
 completed iteration, and a save made during it (e.g. by ``CheckpointCallback``) stores that state, so resuming from it
 repeats the interrupted iteration exactly. ``num_timesteps`` is SB3's: the number of environment steps taken, stopped
 iterations included (as SB3's on-policy algorithms keep the steps of a discarded rollout). The repeated iteration's
@@ -21,6 +22,7 @@ of the partial iteration.
 from __future__ import annotations
 
 import io
+import math
 import pathlib
 import sys
 import time
@@ -63,6 +65,7 @@ from sb3_vbppe.common.policies import (
 from sb3_vbppe.common.record import IterationRecord, notify_iteration_end
 from sb3_vbppe.common.reuse import ReuseBuffer, WeightedSamples, weigh_samples
 from sb3_vbppe.common.reward_model import ExtraEpisodes, RewardModel, RewardModelContext, ScoredCandidates
+from sb3_vbppe.common.step_control import StepControl, StepInput, parse_step_control
 from sb3_vbppe.common.temperature import solve_temperature
 from sb3_vbppe.common.transaction import GeneratorState, IterationTransaction
 from sb3_vbppe.common.validation import check_int, check_real
@@ -131,6 +134,11 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     :param common_random_numbers: all candidates of an iteration start their ``K`` episodes from the same ``K``
         initial-state seeds, so their returns differ by their parameters, not by their luck; in process it needs
         ``n_envs = J * K`` (every episode starts at the iteration's seeded reset); off by default
+    :param step_control: what moves the location and sets the width after the update (eq. 6 / EPHE-RW's), a departure
+        from the paper (:mod:`sb3_vbppe.common.step_control`): ``None`` (default, the paper: the update alone),
+        :class:`~sb3_vbppe.common.step_control.CumulativeStepSize` (CMA-ES's cumulative step-size adaptation of the
+        width) or :class:`~sb3_vbppe.common.step_control.ClipUpStep` (a location step of bounded speed); also as its
+        ``repr`` (``"CumulativeStepSize()"``)
     :param policy_kwargs: passed to the policy (``net_arch``, ``activation_fn``)
     :param stats_window_size: episodes averaged for ``rollout/ep_rew_mean`` and ``rollout/ep_len_mean``
     :param tensorboard_log: TensorBoard log folder (``None``: no TensorBoard)
@@ -174,6 +182,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         alive_bonus_offset: float = 0.0,
         mirrored_sampling: bool = False,
         common_random_numbers: bool = False,
+        step_control: StepControl | str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -196,6 +205,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.alive_bonus_offset = alive_bonus_offset
         self.mirrored_sampling = mirrored_sampling
         self.common_random_numbers = common_random_numbers
+        self.step_control = parse_step_control(step_control) if isinstance(step_control, str) else step_control
         self._validate_hyperparameters()
         if reuse_iterations and normalize_observations:
             warnings.warn(
@@ -250,6 +260,11 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
         check_real("alive_bonus_offset", self.alive_bonus_offset)
+        if self.step_control is not None and not isinstance(self.step_control, StepControl):
+            raise TypeError(
+                "step_control must be None, a StepControl (CumulativeStepSize(), ClipUpStep(max_speed=...)) or its "
+                f"repr, got {type(self.step_control).__name__}"
+            )
         if not isinstance(self.reward_model, RewardModel):
             raise TypeError(
                 f"reward_model must be a RewardModel (sb3_vbppe.common.reward_model), got {type(self.reward_model).__name__}"
@@ -287,6 +302,10 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.reward_model.bind(self._reward_model_context(n_params))
         #: the reward model's state modules, under one name for SB3's state-dict path (the model itself is pickled)
         self.reward_model_state = nn.ModuleDict(self.reward_model.state_modules())
+        if self.step_control is not None:
+            self.step_control.bind(n_params, int(self.population_size), self._min_degrees_of_freedom())
+        #: the step control's state modules, under one name for SB3's state-dict path
+        self.step_control_state = nn.ModuleDict({} if self.step_control is None else self.step_control.state_modules())
         if self.env is not None:
             self._check_n_envs(self.env)
         #: the entropy coefficient actually used
@@ -326,11 +345,14 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
     def _search_state_modules(self) -> dict[str, nn.Module]:
         """
         The modules besides the distribution and the generator that belong to the search state (saved, rolled back),
-        by attribute name: the reuse buffer and the reward model's state (:attr:`reward_model_state`).
+        by attribute name: the reuse buffer, the reward model's state (:attr:`reward_model_state`) and the step
+        control's (:attr:`step_control_state`).
         """
         modules: dict[str, nn.Module] = {} if self.reuse_buffer is None else {"reuse_buffer": self.reuse_buffer}
         if len(self.reward_model_state):
             modules["reward_model_state"] = self.reward_model_state
+        if len(self.step_control_state):
+            modules["step_control_state"] = self.step_control_state
         return modules
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -459,7 +481,7 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         )
         solution = weighted.solution
         # Line 13: update p(theta) with w = J * w_tilde (eq. 6), then draw the acting ensemble.
-        self._update_search_distribution(weighted)
+        step_diagnostics = self._update_search_distribution(weighted)
         self._draw_acting_ensemble(generator)
         # After the iteration, not during it: all its candidates saw the same normalisation.
         if self.policy.obs_normalizer is not None and result.obs_moments is not None:
@@ -478,14 +500,45 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             n_reused=weighted.n_reused,
             reward_fallback=estimate.fallback,
             reward_diagnostics=dict(estimate.diagnostics),
+            step_diagnostics=step_diagnostics,
             rollout_seconds=rollout_seconds,
             update_seconds=time.perf_counter() - start - rollout_seconds,
         )
         return True
 
-    def _update_search_distribution(self, weighted: WeightedSamples) -> None:
-        """Algorithm 1, line 13: refit the search distribution to the weighted samples, ``w = J * w_tilde`` (eq. 6)."""
-        self.search_distribution.update(weighted.theta, self.population_size * weighted.solution.weights)
+    def _min_degrees_of_freedom(self) -> float:
+        """The smallest degrees of freedom the search distribution takes after an update (``inf``: Gaussian)."""
+        return math.inf
+
+    def _update_search_distribution(self, weighted: WeightedSamples) -> dict[str, float]:
+        """
+        Algorithm 1, line 13: refit the search distribution to the weighted samples, ``w = J * w_tilde`` (eq. 6), then
+        the step control's location and width (if any); returns what the step control logs.
+        """
+        distribution = self.search_distribution
+        if self.step_control is None:
+            distribution.update(weighted.theta, self.population_size * weighted.solution.weights)
+            return {}
+        old_loc, old_scale = distribution.loc.numpy().copy(), distribution.coordinate_scale.numpy().copy()
+        old_df = distribution.degrees_of_freedom
+        distribution.update(weighted.theta, self.population_size * weighted.solution.weights)
+        update = StepInput(
+            old_loc=old_loc,
+            old_scale=old_scale,
+            old_df=old_df,
+            new_loc=distribution.loc.numpy().copy(),
+            new_scale=distribution.coordinate_scale.numpy().copy(),
+            weights=np.asarray(weighted.solution.weights, dtype=np.float64),
+        )
+        loc, scale, diagnostics = self.step_control.step(update)
+        if not (np.all(np.isfinite(loc)) and np.all(np.isfinite(scale)) and np.all(scale > 0.0)):
+            raise ValueError(
+                f"the step control {self.step_control!r} gave a non-finite location or a scale that is not finite and "
+                f"> 0 in iteration {self._n_updates + 1}. The model is left as after iteration {self._n_updates} and "
+                "can be saved"
+            )
+        distribution.set_location_scale(loc, scale)
+        return diagnostics
 
     def _evaluate(
         self, theta: th.Tensor, env_seed: int, callback: BaseCallback, extra: ExtraEpisodes | None = None
@@ -735,6 +788,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
             self.logger.record("train/reward_var_mean", float(np.mean(record.v_tilde)))
             for key, value in record.reward_diagnostics.items():
                 self.logger.record(f"train/reward_model/{key}", value)
+            for key, value in getattr(record, "step_diagnostics", {}).items():  # records saved before 0.3.0 lack it
+                self.logger.record(f"train/step_control/{key}", value)
             if record.reward_fallback is not None:
                 self.logger.record("train/reward_model/fallback", record.reward_fallback, exclude="tensorboard")
         histograms = ("stdout", "log", "json", "csv")

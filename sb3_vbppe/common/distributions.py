@@ -135,6 +135,22 @@ class SearchDistribution(nn.Module, ABC):
         scale: th.Tensor = getattr(self, self._scale_name)
         return scale
 
+    @property
+    def degrees_of_freedom(self) -> float:
+        """The common degrees of freedom of the coordinates (``inf``: Gaussian)."""
+        return math.inf
+
+    def set_location_scale(self, loc: np.ndarray, scale: np.ndarray) -> None:
+        """
+        Replace the location and scale (the degrees of freedom stay), e.g. by a step control after :meth:`update`.
+
+        :raises ValueError: unless ``loc`` is finite and ``scale`` finite and > 0, of the distribution's shape
+        """
+        loc, scale = np.asarray(loc, dtype=np.float64), np.asarray(scale, dtype=np.float64)
+        if loc.shape != (self.dim,) or scale.shape != (self.dim,):
+            raise ValueError(f"loc and scale must have shape ({self.dim},), got {loc.shape} and {scale.shape}")
+        self._set_location_scale(loc, scale)
+
     def log_scale(self) -> th.Tensor:
         """Log of the per-coordinate scale (Student-t scale or Gaussian std), shape ``(D,)``."""
         return self.coordinate_scale.log()
@@ -260,6 +276,10 @@ class DiagonalStudentT(SearchDistribution):
         self.df.copy_(_as_buffer(df))
 
     @property
+    def degrees_of_freedom(self) -> float:
+        return float(self.df)
+
+    @property
     def is_gaussian(self) -> bool:
         """Whether ``df`` is infinite (the Gaussian limit)."""
         return math.isinf(float(self.df))
@@ -324,6 +344,10 @@ class DiagonalGaussian(SearchDistribution):
 
     def entropy_per_param(self) -> float:
         return gaussian_entropy_per_param(self.std.numpy())
+
+    def set_location_scale(self, loc: np.ndarray, scale: np.ndarray) -> None:
+        """As the base class's, with this distribution's ``min_std`` floor on the scale (as :meth:`update` applies it)."""
+        super().set_location_scale(loc, np.maximum(np.asarray(scale, dtype=np.float64), self.min_std))
 
     def update(self, samples: np.ndarray, weights: np.ndarray) -> None:
         """

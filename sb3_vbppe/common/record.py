@@ -38,6 +38,8 @@ class IterationRecord:
     :ivar reward_fallback: the reward model's named fallback, if it took one (``None``: its own estimate)
     :ivar reward_diagnostics: what the reward model reports of its fit (e.g. the regression's number of points,
         hyperparameters and fit quality), also logged as ``train/reward_model/<key>``
+    :ivar step_diagnostics: what the step control reports (its global factor, path length or speed, the step's norm),
+        also logged as ``train/step_control/<key>``; empty without one
     :ivar rollout_seconds: wall-clock time of the evaluation (the episodes)
     :ivar update_seconds: wall-clock time of the rest: sampling, the reward estimate, the solve and the update
     """
@@ -55,6 +57,7 @@ class IterationRecord:
     update_seconds: float
     reward_fallback: str | None = None
     reward_diagnostics: Mapping[str, float] = field(default_factory=dict)
+    step_diagnostics: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("theta", "returns", "lengths", "r_tilde", "v_tilde"):

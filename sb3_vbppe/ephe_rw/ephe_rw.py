@@ -14,6 +14,7 @@ from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.common.distributions import DiagonalGaussian, SearchDistribution
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy
 from sb3_vbppe.common.reward_model import SampleMean
+from sb3_vbppe.common.step_control import StepControl
 from sb3_vbppe.common.validation import check_real
 from sb3_vbppe.rollout.evaluator import Evaluator
 
@@ -51,6 +52,10 @@ class EPHERW(ParameterExplorationAlgorithm):
         default
     :param common_random_numbers: all candidates of an iteration share the ``K`` initial-state seeds (in process:
         ``n_envs = J * K``); off by default
+    :param step_control: ``None`` (default, the paper) or what sets the location's step and the width after the
+        update: :class:`~sb3_vbppe.common.step_control.CumulativeStepSize` or
+        :class:`~sb3_vbppe.common.step_control.ClipUpStep` (a departure from the paper; not saved state of the paper's
+        runs, which stay bit for bit), or its ``repr``
     :param policy_kwargs: ``net_arch`` and ``activation_fn``
     :param stats_window_size: window of the episode statistics in the logs
     :param tensorboard_log: TensorBoard log folder
@@ -83,6 +88,7 @@ class EPHERW(ParameterExplorationAlgorithm):
         alive_bonus_offset: float = 0.0,
         mirrored_sampling: bool = False,
         common_random_numbers: bool = False,
+        step_control: StepControl | str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -110,6 +116,7 @@ class EPHERW(ParameterExplorationAlgorithm):
             alive_bonus_offset=alive_bonus_offset,
             mirrored_sampling=mirrored_sampling,
             common_random_numbers=common_random_numbers,
+            step_control=step_control,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,

@@ -18,6 +18,7 @@ from sb3_vbppe.common.distributions import DiagonalStudentT, SearchDistribution
 from sb3_vbppe.common.normal_gamma import EQ6_SCALES, Eq6Scale, NormalGammaPrior
 from sb3_vbppe.common.policies import DEFAULT_ENSEMBLE_SIZE, LinearPolicy, MlpPolicy, ParameterPolicy
 from sb3_vbppe.common.reward_model import RewardModel, RewardModelContext
+from sb3_vbppe.common.step_control import StepControl
 from sb3_vbppe.rollout.evaluator import Evaluator
 from sb3_vbppe.vbppe.reward_models import (
     REWARD_MODELS_020,
@@ -124,6 +125,10 @@ class VBPPE(ParameterExplorationAlgorithm):
         default
     :param common_random_numbers: all candidates of an iteration share the ``K`` initial-state seeds (in process:
         ``n_envs = J * K``); off by default
+    :param step_control: ``None`` (default, the paper) or what sets the location's step and the width after the
+        update: :class:`~sb3_vbppe.common.step_control.CumulativeStepSize` or
+        :class:`~sb3_vbppe.common.step_control.ClipUpStep` (a departure from the paper; not saved state of the paper's
+        runs, which stay bit for bit), or its ``repr``
     :param policy_kwargs: ``net_arch`` (default ``[40, 40]``) and ``activation_fn`` (default ``th.nn.Tanh``)
     :param stats_window_size: window of the episode statistics in the logs
     :param tensorboard_log: TensorBoard log folder
@@ -158,6 +163,7 @@ class VBPPE(ParameterExplorationAlgorithm):
         alive_bonus_offset: float = 0.0,
         mirrored_sampling: bool = False,
         common_random_numbers: bool = False,
+        step_control: StepControl | str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -186,6 +192,7 @@ class VBPPE(ParameterExplorationAlgorithm):
             alive_bonus_offset=alive_bonus_offset,
             mirrored_sampling=mirrored_sampling,
             common_random_numbers=common_random_numbers,
+            step_control=step_control,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
@@ -217,6 +224,11 @@ class VBPPE(ParameterExplorationAlgorithm):
             raise ValueError(f"eq6_scale must be one of {EQ6_SCALES}, got {self.eq6_scale!r}")
         if self.prior.alpha0 + 0.5 * self.population_size <= 0.0:
             raise ValueError(f"population_size={self.population_size} is too small for the prior: alpha0 + J/2 must be > 0")
+
+    def _min_degrees_of_freedom(self) -> float:
+        # Eq. (6) gives df = 2 alpha_J = 2 alpha0 + sum(w), and sum(w) = J (the reused samples' weights included).
+        assert isinstance(self.prior, NormalGammaPrior)
+        return 2.0 * self.prior.alpha0 + float(self.population_size)
 
     def _reward_model_context(self, n_params: int) -> RewardModelContext:
         assert isinstance(self.prior, NormalGammaPrior)

@@ -4,8 +4,8 @@ fitness (the return plus ``alive_bonus_offset`` per step, what the candidates ar
 the search distribution's entropy per parameter. It shows, for example, a run that learns to end its episodes at once
 (``benchmarks/results/mujoco_issue23.md``, Walker2d-v5).
 
-    python -m benchmarks.episode_lengths --algo vbppe_k2 --task Walker2d-v5 --steps 150000
-    python -m benchmarks.episode_lengths --algo vbppe --task Walker2d-v5 --steps 150000
+    python -m benchmarks.research.episode_lengths --algo vbppe_k2 --task Walker2d-v5 --steps 150000
+    python -m benchmarks.research.episode_lengths --algo vbppe --task Walker2d-v5 --steps 150000
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ Smoke run of the VBPPE / EPHE-RW mathematics on a noisy quadratic (no environmen
 Each "episode return" of a candidate ``theta`` is ``-||theta - target||**2 + noise``; the script runs Algorithm 1's
 update (eqs. 6-14) and prints the mean return of the search distribution's location and the entropy per parameter.
 
-    python -m benchmarks.smoke_math --iterations 200
+    python -m benchmarks.research.smoke_math --iterations 200
 """
 
 from __future__ import annotations

@@ -16,12 +16,13 @@ without Ray.
 The workers are ``RolloutWorker`` subclasses that time themselves; they replace the evaluator's own workers (a probe,
 not an API).
 
-    RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 python -m benchmarks.ray_timeline --write benchmarks/results/ray_timeline.md
+    RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 python -m benchmarks.research.ray_timeline --write benchmarks/results/ray_timeline.md
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import multiprocessing
 import os
 import platform
@@ -102,7 +103,8 @@ def timeline(args: argparse.Namespace) -> dict[str, float]:
     for worker in evaluator.workers:
         ray.kill(worker)
     actor = ray.remote(TimedWorker).options(num_cpus=1)
-    actors = [actor.remote("Pendulum-v1", n_slots, True) for _ in range(args.workers)]
+    # Ray's handles (Ray's types give their methods no ``.remote``, nor ``options().remote()`` a plain handle)
+    actors: list[Any] = [actor.remote("Pendulum-v1", n_slots, True) for _ in range(args.workers)]
     ray.get([w.spaces.remote() for w in actors])
 
     marks: dict[str, Any] = {}
@@ -135,7 +137,7 @@ def timeline(args: argparse.Namespace) -> dict[str, float]:
         def __getattr__(self, name: str) -> Any:
             return get if name == "get" else getattr(ray, name)
 
-    evaluator._ray = _Ray()
+    evaluator._ray = _Ray()  # type: ignore[assignment]  # a stand-in for the ray module, with ray.get recorded
     clock = RolloutClock()
 
     model = VBPPE(
@@ -188,7 +190,7 @@ def main() -> None:
 
     # The probe's worker class travels by value (the workers need not import this module).
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    ray.init(num_cpus=args.workers, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    ray.init(num_cpus=args.workers, include_dashboard=False, logging_level=logging.ERROR, log_to_driver=False)
     phases = timeline(args)
     ray.shutdown()
     n_slots = args.population * N_EPISODES // args.workers
@@ -197,7 +199,7 @@ def main() -> None:
     with context.Pool(args.workers) as pool:
         together = pool.map(_plain_worker, [(n_slots, args.population, args.rounds)] * args.workers)
     lines = [
-        f"`python -m benchmarks.ray_timeline --workers {args.workers} --population {args.population} --iterations "
+        f"`python -m benchmarks.research.ray_timeline --workers {args.workers} --population {args.population} --iterations "
         f"{args.iterations} --rounds {args.rounds}` on {platform.machine()} ({os.cpu_count()} cores), torch "
         f"{th.__version__}, ray {ray.__version__}, {time.strftime('%Y-%m-%d %H:%M')}; {n_slots} pendulums per worker.",
         "",

@@ -12,8 +12,8 @@ narrows every coordinate at a steady rate (the collapse of K = 1 runs), and (ii)
 update, and (iii) what a known noise variance (``v_tilde`` = the noise's variance, as ``kernel="independent"``
 estimates it) does to (i) (``benchmarks/results/reward_model.md`` reports all three).
 
-    python -m benchmarks.update_drift                      # D = 200, 150 iterations, 4 seeds
-    python -m benchmarks.update_drift --iterations 15 --seeds 1
+    python -m benchmarks.research.update_drift                      # D = 200, 150 iterations, 4 seeds
+    python -m benchmarks.research.update_drift --iterations 15 --seeds 1
 """
 
 from __future__ import annotations
@@ -35,9 +35,9 @@ ESS_BOUND = 13.0
 Fitness = Callable[[np.ndarray, np.random.Generator], np.ndarray]
 #: name -> (fitness, the first coordinate it does not depend on)
 CASES: dict[str, tuple[Fitness, int]] = {
-    "noise": (lambda t, rng: rng.normal(size=t.shape[0]), 0),
+    "noise": (lambda t, rng: rng.normal(size=(t.shape[0],)), 0),
     "linear": (lambda t, rng: t[:, 0], 1),
-    "quadratic10+noise": (lambda t, rng: -((t[:, :10] - 3.0) ** 2).sum(axis=1) + 5.0 * rng.normal(size=t.shape[0]), 10),
+    "quadratic10+noise": (lambda t, rng: -((t[:, :10] - 3.0) ** 2).sum(axis=1) + 5.0 * rng.normal(size=(t.shape[0],)), 10),
 }
 
 

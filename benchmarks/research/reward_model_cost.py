@@ -1,12 +1,12 @@
 """
 What the reward regression costs per iteration, against the rollouts, at the MuJoCo settings and on Pendulum.
 
-For each case VBPPE trains a few iterations with ``reward_model="regression"`` (``reward_history`` as given) and the
+For each case VBPPE trains a few iterations with ``reward_model=GaussianProcess(history=--history)`` and the
 iteration record's times are read: ``rollout_seconds`` (the episodes) and ``update_seconds`` (sampling, the reward
 model, the solve and the update), with the regression itself timed inside the update. Medians over the iterations
-after the first ``reward_history`` (when the regression has all its points).
+after the first ``--history`` (when the regression has all its points).
 
-    python -m benchmarks.reward_model_cost --write benchmarks/results/reward_model_cost.md
+    python -m benchmarks.research.reward_model_cost --write benchmarks/results/reward_model_cost.md
 """
 
 from __future__ import annotations
@@ -23,8 +23,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import torch as th
 
-import sb3_vbppe.vbppe.vbppe as vbppe_module
+import sb3_vbppe.vbppe.reward_models as reward_models_module
 from sb3_vbppe import VBPPE, IterationCallback
+from sb3_vbppe.common.base import ParameterExplorationAlgorithm
+from sb3_vbppe.vbppe import GaussianProcess
 from sb3_vbppe.zoo import load_entry
 
 #: (name, env id, zoo entry's env, overrides, iterations)
@@ -45,6 +47,7 @@ class _Times(IterationCallback):
         self.iterations = iterations
 
     def _on_iteration_end(self) -> bool:
+        assert isinstance(self.model, ParameterExplorationAlgorithm) and self.model.last_iteration is not None
         record = self.model.last_iteration
         self.rows.append((record.rollout_seconds, record.update_seconds))
         return len(self.rows) < self.iterations
@@ -60,9 +63,9 @@ def measure(env_id: str, overrides: dict[str, Any], iterations: int, history: in
         entry = load_entry("vbppe", env_id)
         kwargs = {k: v for k, v in entry.items() if k not in ("n_timesteps", "policy", "n_envs", "normalize")}
         env = env_id
-    kwargs |= overrides | dict(reward_model="regression", reward_history=history, seed=0)
+    kwargs |= overrides | dict(reward_model=GaussianProcess(history=history), seed=0)
     regression_seconds: list[float] = []
-    original = vbppe_module.regression_estimate
+    original = reward_models_module.regression_estimate  # what GaussianProcess.estimate calls
 
     def timed(*args: Any, **kw: Any) -> Any:
         start = time.perf_counter()
@@ -71,14 +74,14 @@ def measure(env_id: str, overrides: dict[str, Any], iterations: int, history: in
         finally:
             regression_seconds.append(time.perf_counter() - start)
 
-    vbppe_module.regression_estimate = timed  # type: ignore[assignment]
+    reward_models_module.regression_estimate = timed  # type: ignore[assignment]  # the same call, timed
     rows: list[tuple[float, float]] = []
     try:
         policy = "MlpPolicy" if env_id == "Pendulum-v1" else load_entry("vbppe", env_id).get("policy", "MlpPolicy")
         model = VBPPE(policy, env, **kwargs)
         model.learn(10**12, callback=_Times(rows, iterations), log_interval=None)
     finally:
-        vbppe_module.regression_estimate = original  # type: ignore[assignment]
+        reward_models_module.regression_estimate = original
     rows, regressions = rows[history:iterations], regression_seconds[history:iterations]
     rollout = statistics.median(r for r, _ in rows)
     return dict(
@@ -100,7 +103,7 @@ def main() -> None:
     lines = [
         "# Cost of the reward regression per iteration",
         "",
-        f"Command: `python -m benchmarks.reward_model_cost --history {args.history}`. Machine: {platform.machine()}, "
+        f"Command: `python -m benchmarks.research.reward_model_cost --history {args.history}`. Machine: {platform.machine()}, "
         f"{os.cpu_count()} cores, Python {platform.python_version()}, torch {th.__version__}, one torch and one BLAS "
         f"thread. Date: {time.strftime('%Y-%m-%d %H:%M')}. Medians over the iterations after the first "
         f"{args.history} (the regression then has all its points).",

@@ -2,7 +2,7 @@
 Does the torch thread count change a run? Trains the same seed of VBPPE (paper settings, vectorised Pendulum) with
 1 and with 2 torch threads, in two processes, and reports the first iteration whose population return differs.
 
-    python -m benchmarks.thread_determinism --iterations 1000
+    python -m benchmarks.research.thread_determinism --iterations 1000
 """
 
 from __future__ import annotations

@@ -5,11 +5,11 @@ VBPPE's defaults (J = K = 26, MLP 3-40-40-1, the paper's section IV) on ``make_v
 iteration to CSV and JSON files (so the SB3 logger is exercised each iteration). Every ``--every`` iterations it
 writes one CSV row: the process's resident memory (RSS, from ``/proc/self/statm``), Python's live objects after a
 garbage collection, and the sizes of everything that could grow (the episode buffers, the logger's pending values,
-the reuse buffer, the reward regression's buffer, the observation statistics' tensors). The summary compares the RSS
+the reuse buffer, the reward model's state, the observation statistics' tensors). The summary compares the RSS
 at iteration ``--compare-at`` (1,000) with the last one (the target: within 5%)::
 
-    python -m benchmarks.flatness --iterations 10000 --output benchmarks/results/flatness
-    python -m benchmarks.flatness --iterations 300 --compare-at 100 --every 50   # a quick look (a minute)
+    python -m benchmarks.research.flatness --iterations 10000 --output benchmarks/results/flatness
+    python -m benchmarks.research.flatness --iterations 300 --compare-at 100 --every 50   # a quick look (a minute)
 
 ``--reuse-iterations`` and ``--normalize-observations`` switch on the two bounded structures the paper's settings
 leave off. Linux only (``/proc``); one torch thread.
@@ -58,7 +58,7 @@ def sizes(model: ParameterExplorationAlgorithm) -> dict[str, int]:
         ep_success_buffer=len(model.ep_success_buffer or ()),
         logger_values=len(model.logger.name_to_value),
         reuse_buffer_elements=tensor_elements(getattr(model, "reuse_buffer", None)),
-        reward_buffer_elements=tensor_elements(getattr(model, "reward_buffer", None)),
+        reward_buffer_elements=tensor_elements(model.reward_model_state),  # the reward model's (its history)
         obs_statistics_elements=tensor_elements(model.policy.obs_normalizer),
         policy_elements=tensor_elements(model.policy),
     )

@@ -13,9 +13,9 @@ Resumable: the study lives in ``--storage`` (sqlite), and every run is a curve f
 reuses (:func:`benchmarks.sample_efficiency.run_one`). The best trials' settings are then to be confirmed on fresh
 tuning seeds before any evaluation seed sees them::
 
-    python -m benchmarks.pendulum_search --trials 30 --seeds 20 --first-seed 200 \\
+    python -m benchmarks.research.pendulum_search --trials 30 --seeds 20 --first-seed 200 \\
         --output benchmarks/results/pendulum_search --storage sqlite:///benchmarks/results/pendulum_search/study.db
-    python -m benchmarks.pendulum_search --report-only --output ... --storage ...
+    python -m benchmarks.research.pendulum_search --report-only --output ... --storage ...
 """
 
 from __future__ import annotations
@@ -125,10 +125,10 @@ def main() -> None:
         "|---:|---|---:|---:|---:|---:|",
     ]
     for t in rows:
-        finals = np.asarray(t.user_attrs["finals"], dtype=float)
+        trial_finals = np.asarray(t.user_attrs["finals"], dtype=float)
         lines.append(
-            f"| {t.number} | `{t.user_attrs['variant']}` | {int(np.sum(finals >= THRESHOLD))}/{finals.size} | "
-            f"{np.median(finals):.0f} | {finals.min():.0f} | {float(t.value or 0):.4f} |"
+            f"| {t.number} | `{t.user_attrs['variant']}` | {int(np.sum(trial_finals >= THRESHOLD))}/{trial_finals.size} | "
+            f"{np.median(trial_finals):.0f} | {trial_finals.min():.0f} | {float(t.value or 0):.4f} |"
         )
     text = "\n".join(lines)
     (args.output / "study.md").write_text(text + "\n")

@@ -10,8 +10,8 @@ independent draws, and the mean absolute difference of the two returns in each c
 random numbers, ``ess_fraction=0.2``: ``vbppe_J26_K1_R0_Gnone_C_E0.2`` of ``benchmarks/sample_efficiency.py``).
 ``benchmarks/results/reward_model.md`` (fifth round) reports it.
 
-    python -m benchmarks.mirror_symmetry                     # 3 seeds, 64 pairs x 8 initial states per stage
-    python -m benchmarks.mirror_symmetry --seeds 1 --pairs 4 --states 2 --train-steps 2000
+    python -m benchmarks.research.mirror_symmetry                     # 3 seeds, 64 pairs x 8 initial states per stage
+    python -m benchmarks.research.mirror_symmetry --seeds 1 --pairs 4 --states 2 --train-steps 2000
 """
 
 from __future__ import annotations
@@ -25,9 +25,10 @@ import numpy as np
 import torch as th
 
 from sb3_vbppe import VBPPE
-from sb3_vbppe.common.reward_models import rank_correlation
 from sb3_vbppe.envs import make_vec_pendulum
 from sb3_vbppe.rollout.engine import run_vec_env
+from sb3_vbppe.vbppe import SampleMean
+from sb3_vbppe.vbppe.gaussian_process import rank_correlation
 
 #: Seeds of the initial states: far from the training seeds' streams.
 STATE_SEED_OFFSET = 7_000_000
@@ -81,9 +82,7 @@ def main() -> None:
             population_size=26,
             n_eval_episodes=1,
             ess_fraction=0.2,
-            reward_model="regression",
-            reward_history=0,
-            reward_model_kwargs=dict(kernel="none"),
+            reward_model=SampleMean(),
             common_random_numbers=True,
             seed=seed,
         )

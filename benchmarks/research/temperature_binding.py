@@ -8,7 +8,7 @@ this trains on the vectorised Pendulum and reports, for the first, second and la
 each constraint decided, and the median KL and ESS of the solutions. ``benchmarks/results/reward_model.md`` (fourth
 round) uses it to show why a smaller ``ess_fraction`` speeds up ``K = 1``.
 
-    python -m benchmarks.temperature_binding --variants vbppe_J26_K1_R0_Gnone_C vbppe_J26_K1_R0_Gnone_C_E0.2 \\
+    python -m benchmarks.research.temperature_binding --variants vbppe_J26_K1_R0_Gnone_C vbppe_J26_K1_R0_Gnone_C_E0.2 \\
         --seeds 100 --budget 2000000
 """
 

@@ -1,0 +1,256 @@
+"""
+The step control (sb3_vbppe.common.step_control): its formulas against closed forms and simulation, and the option in
+training (state saved, loaded, resumed and rolled back exactly; logged; bad input refused early).
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch as th
+from scipy import special
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import configure
+
+from sb3_vbppe import EPHERW, VBPPE
+from sb3_vbppe.common.step_control import (
+    ClipUpStep,
+    CumulativeStepSize,
+    StepInput,
+    clipup_velocity,
+    csa_constants,
+    csa_log_factor,
+    csa_path_update,
+    csa_path_variance,
+    expected_norm_of_standard_normal,
+    parse_step_control,
+    sample_std_factor,
+)
+from sb3_vbppe.envs import make_vec_pendulum
+from sb3_vbppe.vbppe import SampleMean
+from tests._helpers import ITER, assert_same_state, assert_unchanged, make, search_state
+
+CONTROLS = [CumulativeStepSize(), CumulativeStepSize(damping_factor=2.0), ClipUpStep(max_speed=0.5)]
+
+
+def step_state(model) -> dict[str, th.Tensor]:
+    return {
+        f"{name}.{key}": value.clone()
+        for name, module in model.step_control_state.items()
+        for key, value in module.state_dict().items()
+    }
+
+
+# --- the formulas ---------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dim", [1, 2, 5, 36, 1841])
+def test_expected_norm_is_the_chi_mean(dim):
+    exact = math.sqrt(2.0) * math.exp(special.gammaln((dim + 1) / 2) - special.gammaln(dim / 2))
+    assert expected_norm_of_standard_normal(dim) == pytest.approx(exact, rel=1e-3 if dim < 30 else 1e-4)  # an approximation
+
+
+def test_csa_constants_are_hansens():
+    # Hansen's tutorial, table 1, for n = 10 and the default weights' mu_eff of lambda = 10 (about 3.17)
+    c_sigma, d_sigma = csa_constants(10, 3.1672)
+    assert c_sigma == pytest.approx((3.1672 + 2) / (10 + 3.1672 + 5))
+    assert d_sigma == pytest.approx(1 + c_sigma)  # sqrt((mu_eff - 1) / (n + 1)) < 1
+    _, large = csa_constants(2, 100.0)
+    assert large == pytest.approx(1 + 2 * (math.sqrt(99 / 3) - 1) + (102 / 107))
+
+
+def test_the_sample_std_factor_is_the_student_t_std():
+    assert sample_std_factor(math.inf) == 1.0
+    draws = th.distributions.StudentT(7.0).sample((400_000,)).numpy()
+    assert sample_std_factor(7.0) == pytest.approx(float(draws.std()), rel=0.02)
+    with pytest.raises(ValueError, match="df > 2"):
+        sample_std_factor(2.0)
+
+
+def test_under_random_selection_the_path_stays_standard_and_the_width_does_not_drift():
+    """Random weights and Gaussian draws: the corrected path length is about 1 from the start, so log sigma stays."""
+    rng = np.random.default_rng(0)
+    dim, n = 30, 12
+    path, variance, total, lengths = np.zeros(dim), 0.0, 0.0, []
+    for _ in range(400):
+        z = rng.standard_normal((n, dim))
+        w = rng.dirichlet(np.ones(n))
+        mu_eff = 1.0 / np.sum(w**2)
+        c_sigma, d_sigma = csa_constants(dim, mu_eff)
+        path = csa_path_update(path, w @ z, c_sigma, mu_eff)
+        variance = csa_path_variance(variance, c_sigma)
+        total += csa_log_factor(float(np.linalg.norm(path)), dim, c_sigma, d_sigma, variance)
+        lengths.append(np.linalg.norm(path) / math.sqrt(variance) / expected_norm_of_standard_normal(dim))
+    assert np.mean(lengths[:20]) == pytest.approx(1.0, abs=0.1)  # no start-up transient
+    assert np.mean(lengths) == pytest.approx(1.0, abs=0.05)
+    assert abs(total) / 400 < 0.01  # per iteration
+
+
+def test_consistent_steps_grow_the_width_and_cancelling_steps_shrink_it():
+    control = CumulativeStepSize()
+    control.bind(4, 8, math.inf)
+    weights = np.full(8, 1 / 8)
+    ones = np.ones(4)
+
+    def step(direction):
+        loc = np.zeros(4)
+        return control.step(StepInput(loc, ones, math.inf, loc + direction, ones, weights))
+
+    for _ in range(10):
+        _, scale, diagnostics = step(0.5 * ones)
+    assert np.all(scale > 1.0) and diagnostics["global_factor"] > 1.5 and diagnostics["path_length"] > 1.5
+    control.bind(4, 8, math.inf)
+    for i in range(10):
+        _, scale, diagnostics = step((-1) ** i * 0.01 * ones)
+    assert np.all(scale < 1.0) and diagnostics["global_factor"] < 0.9
+
+
+def test_clipup_velocity_is_clipped_and_keeps_momentum():
+    v = clipup_velocity(np.zeros(3), np.array([3.0, 4.0, 0.0]), step_size=0.5, momentum=0.9, max_speed=1.0)
+    assert np.allclose(v, [0.3, 0.4, 0.0])
+    v2 = clipup_velocity(v, np.array([3.0, 4.0, 0.0]), step_size=0.5, momentum=0.9, max_speed=1.0)
+    assert np.linalg.norm(v2) == pytest.approx(0.95)
+    v2 = clipup_velocity(v2, np.array([3.0, 4.0, 0.0]), step_size=0.5, momentum=0.9, max_speed=1.0)
+    assert np.linalg.norm(v2) == pytest.approx(1.0) and np.allclose(v2 / np.linalg.norm(v2), [0.6, 0.8, 0.0])
+    assert np.allclose(clipup_velocity(v, np.zeros(3), 0.5, 0.9, 1.0), 0.9 * v)  # no direction: momentum alone
+
+
+def test_clipup_moves_by_its_velocity_and_keeps_eq6s_scale():
+    control = ClipUpStep(max_speed=1.0)
+    control.bind(2, 4, math.inf)
+    loc, scale = np.zeros(2), np.ones(2)
+    new_loc, new_scale, diagnostics = control.step(
+        StepInput(loc, scale, 25.0, np.array([10.0, 0.0]), 0.5 * scale, np.full(4, 0.25))
+    )
+    assert np.allclose(new_loc, [0.5, 0.0]) and np.allclose(new_scale, 0.5) and diagnostics["speed"] == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("control", [*CONTROLS, ClipUpStep(max_speed=1.0, step_size=0.2, momentum=0.5)])
+def test_the_spelling_round_trips(control):
+    assert parse_step_control(repr(control)) == control
+
+
+@pytest.mark.parametrize(
+    ("make_control", "match"),
+    [
+        (lambda: CumulativeStepSize(damping_factor=-1.0), "damping_factor"),
+        (lambda: CumulativeStepSize(damping_factor=0.0), "damping_factor"),
+        (lambda: ClipUpStep(max_speed=-0.1), "max_speed"),
+        (lambda: ClipUpStep(max_speed=1.0, step_size=0.0), "step_size"),
+        (lambda: ClipUpStep(max_speed=1.0, momentum=1.0), "momentum"),
+        (lambda: parse_step_control("Adam()"), "ClipUpStep.*CumulativeStepSize"),
+        (lambda: parse_step_control("CumulativeStepSize(damping_factor=x)"), "literal"),
+        (lambda: parse_step_control("__import__('os')"), "literal"),
+    ],
+)
+def test_bad_step_controls_are_refused_naming_the_argument(make_control, match):
+    with pytest.raises(ValueError, match=match):
+        make_control()
+
+
+def test_bad_step_control_arguments_of_the_algorithm():
+    with pytest.raises(TypeError, match="step_control must be"):
+        make(VBPPE, step_control=3)
+    with pytest.raises(ValueError, match="not a step control"):
+        make(VBPPE, step_control="csa")
+    # Eq. (6) gives df = 2 alpha0 + J = J - 1 with the paper's prior: J = 3 has an infinite variance.
+    with pytest.raises(ValueError, match="df > 2"):
+        make(VBPPE, population_size=3, step_control=CumulativeStepSize())
+
+
+# --- in training ----------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("algo", [VBPPE, EPHERW])
+@pytest.mark.parametrize("control", CONTROLS, ids=repr)
+def test_it_trains_logs_and_changes_only_what_it_should(algo, control, tmp_path):
+    model = make(algo, step_control=control)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    plain = make(algo)
+    model.learn(3 * ITER)
+    plain.learn(3 * ITER)
+    assert model.n_iterations == 3
+    diagnostics = model.last_iteration.step_diagnostics
+    assert "step_norm" in diagnostics and all(math.isfinite(v) for v in diagnostics.values())
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0]
+    assert "train/step_control/step_norm" in header
+    # The first iteration's candidates are the same draws; the update after it is not.
+    assert np.array_equal(model.last_iteration.theta.shape, plain.last_iteration.theta.shape)
+    assert not th.equal(model.search_distribution.loc, plain.search_distribution.loc)
+
+
+def test_without_a_step_control_nothing_is_logged_or_saved(tmp_path):
+    model = make(VBPPE).learn(ITER)
+    assert model.last_iteration.step_diagnostics == {}
+    assert "step_control_state" not in model._get_torch_save_params()[0]
+
+
+@pytest.mark.parametrize("control", CONTROLS, ids=repr)
+def test_the_state_is_saved_loaded_and_resumed_exactly(control, tmp_path):
+    reference = make(VBPPE, step_control=control).learn(4 * ITER)
+    first = make(VBPPE, step_control=type(control)(**control._arguments())).learn(2 * ITER)
+    first.save(tmp_path / "half")
+    resumed = VBPPE.load(tmp_path / "half", env=first.get_env())
+    assert resumed.step_control == control
+    assert step_state(resumed).keys() == step_state(first).keys()
+    for key, value in step_state(first).items():
+        assert th.equal(value, step_state(resumed)[key]), key
+    resumed.learn(2 * ITER, reset_num_timesteps=False)
+    assert_same_state(reference, resumed)
+    for key, value in step_state(reference).items():
+        assert th.equal(value, step_state(resumed)[key]), key
+
+
+class StopMidIteration(BaseCallback):
+    def __init__(self, at_step: int) -> None:
+        super().__init__()
+        self.at_step = at_step
+
+    def _on_step(self) -> bool:
+        return self.n_calls != self.at_step
+
+
+def test_a_stopped_iteration_leaves_the_state_as_it_was():
+    model = make(VBPPE, step_control=CumulativeStepSize()).learn(2 * ITER)
+    before, before_step = search_state(model), step_state(model)
+    model.learn(ITER, callback=StopMidIteration(50), reset_num_timesteps=False)
+    assert model.n_iterations == 2
+    assert_unchanged(before, model)
+    for key, value in before_step.items():
+        assert th.equal(value, step_state(model)[key]), key
+
+
+def test_a_non_finite_step_is_a_clear_error_with_the_model_kept(tmp_path):
+    calls = {"n": 0}
+
+    class BreaksSecond(CumulativeStepSize):
+        def step(self, update):
+            loc, scale, diagnostics = super().step(update)
+            calls["n"] += 1
+            return (loc * np.nan if calls["n"] == 2 else loc), scale, diagnostics
+
+    model = make(VBPPE, step_control=BreaksSecond()).learn(ITER)
+    before, before_step = search_state(model), step_state(model)
+    with pytest.raises(ValueError, match=r"non-finite location.*left as after iteration 1"):
+        model.learn(ITER, reset_num_timesteps=False)
+    assert model.n_iterations == 1
+    assert_unchanged(before, model)
+    for key, value in before_step.items():
+        assert th.equal(value, step_state(model)[key]), key
+    model.save(tmp_path / "kept")
+    assert VBPPE.load(tmp_path / "kept").n_iterations == 1
+
+
+def test_the_spelling_works_as_an_argument_and_on_the_vectorised_pendulum():
+    model = VBPPE(
+        "MlpPolicy",
+        make_vec_pendulum(8),
+        population_size=8,
+        n_eval_episodes=1,
+        reward_model=SampleMean(),
+        step_control="CumulativeStepSize()",
+        seed=1,
+    )
+    assert model.step_control == CumulativeStepSize()
+    model.learn(3 * 8 * 200)
+    assert model.last_iteration.step_diagnostics["path_length"] > 0
