@@ -36,6 +36,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np
 
 from benchmarks._runs import EachIteration, finished_runs, load_curves, run_all, write_rows
+from benchmarks.research import variant_tokens
+from benchmarks.variants import named_settings
 
 RESULTS = Path(__file__).resolve().parent / "results" / "sample_efficiency"
 EPISODE_STEPS = 200
@@ -43,12 +45,12 @@ EPISODE_STEPS = 200
 EVAL_EPISODES = 100
 #: Evaluation seeds: fixed per (seed, evaluation), disjoint from the training seeds (0..9) and from benchmarks/paper.py's.
 EVAL_SEED_OFFSET = 2_000_000
-#: The budgets the issue asks about: the RL Zoo's ARS budget, 1e7, and the paper's 200 iterations of J = K = 26.
-BUDGETS = (2_000_000, 10_000_000, 27_040_000)
+#: The budgets the issues ask about: 1e6 (issue 33's aim), the RL Zoo's ARS budget, 1e7, and the paper's 200
+#: iterations of J = K = 26.
+BUDGETS = (1_000_000, 2_000_000, 10_000_000, 27_040_000)
 #: The thresholds on u*.
 THRESHOLDS = (-200.0, -170.0)
 SEEDS = 10
-ALGOS: dict[str, tuple[str, dict[str, Any]]] = {"vbppe": ("VBPPE", {}), "ephe_rw": ("EPHERW", {"min_std": 1e-3})}
 COLUMNS = ["iteration", "timesteps", "u_star", "population_return", "entropy_per_param"]
 #: The baseline the issue's 2e6-step aim comes from: sb3-contrib's ARS with the RL Zoo's own ``Pendulum-v1`` entry
 #: (rl_zoo3's ``hyperparams/ars.yml``: MLP ``[16]``, ``n_delta=4``, ``n_top=1``, ``delta_std=0.1``,
@@ -56,125 +58,48 @@ COLUMNS = ["iteration", "timesteps", "u_star", "population_return", "entropy_per
 #: deterministic policy evaluated as u* is (same episodes, same seeds). Its "J" is the 8 episodes of one update.
 ARS_VARIANT = "ars_zoo"
 ARS_EPISODES_PER_UPDATE = 8
+#: The anchors that are not our algorithms, with the episodes of one of their updates
+ANCHORS = {ARS_VARIANT: ARS_EPISODES_PER_UPDATE}
 
 
-def variant_name(algo: str, population: int, episodes: int, reuse: int = 0) -> str:
-    return f"{algo}_J{population}_K{episodes}" + (f"_L{reuse}" if reuse else "")
-
-
-def parse_variant(name: str) -> tuple[str, int, int, int]:
-    """``(algo, J, K, L)`` of a variant name (see :func:`variant_kwargs` for the other settings it may name)."""
-    if name == ARS_VARIANT:
-        return "ars", ARS_EPISODES_PER_UPDATE, 1, 0
-    algo = next(a for a in ALGOS if name.startswith(a + "_"))
-    tokens = {token[0]: token[1:] for token in name[len(algo) + 1 :].split("_")}
-    return algo, int(tokens["J"]), int(tokens["K"]), int(tokens.get("L", 0))
-
-
-def variant_kwargs(name: str) -> dict[str, Any]:
+def settings(name: str) -> tuple[str, type, dict[str, Any]]:
     """
-    The constructor settings a variant name gives beyond the paper's: ``J<n>`` population, ``K<n>`` episodes per
-    candidate, ``L<n>`` reused iterations, ``A<h>x<h>...`` hidden layers (``A0``: linear), ``S<x>`` init_std,
-    ``D<x>`` KL bound, ``E<x>`` ESS fraction, ``R<n>`` the reward regression with ``reward_history=n``, ``G<kernel>``
-    its kernel, ``O`` its per-iteration offsets (``iteration_offsets=True``), ``M`` mirrored sampling, ``C`` common
-    random numbers, ``Z`` observation normalisation (``normalize_observations=True``); e.g.
-    ``vbppe_J16_K4_L2_A16_S0.5_D1``, ``vbppe_J26_K1_R4_M_C``. ``N`` makes it the research prototype
-    :class:`benchmarks.noise_probes.NoiseProbeVBPPE` (a pooled-noise ``v_tilde``), with ``P<m>`` noise probes,
-    ``V<x>`` the factor on the noise, ``W`` that factor ramped up over the run, ``Y`` that factor times the noise's
-    share of the candidates' spread and ``X`` split weights; without ``N``, ``Gindependent`` with ``P<m>``, ``V<x>``
-    and ``U<n>`` is the package's option (``reward_model_kwargs`` ``noise_probes``, ``noise_scale``, ``noise_pool``,
-    e.g. ``vbppe_J52_K1_R0_Gindependent_C_E0.3_D1_P4_V0.03_U10``); ``Q<n>``
-    makes it the prototype :class:`benchmarks.research.action_kernel.ActionKernelVBPPE` (the regression's kernel on the
-    actions at ``n`` fixed states; with ``R<n>``) (see :func:`variant_class`).
+    ``(algo, class, constructor arguments)`` of a variant: a named setting of :mod:`benchmarks.variants`, or a name in
+    the token spelling of the recorded runs (:mod:`benchmarks.research.variant_tokens`).
     """
-    algo, population, episodes, reuse = parse_variant(name)
-    tokens = {token[0]: token[1:] for token in name[len(algo) + 1 :].split("_")}
-    kwargs: dict[str, Any] = dict(ALGOS[algo][1], population_size=population, n_eval_episodes=episodes)
-    if reuse:
-        kwargs["reuse_iterations"] = reuse
-    if "A" in tokens:
-        kwargs["policy_kwargs"] = dict(net_arch=[int(h) for h in tokens["A"].split("x") if int(h) > 0])
-    if "S" in tokens:
-        kwargs["init_std"] = float(tokens["S"])
-    if "D" in tokens:
-        kwargs["kl_bound"] = float(tokens["D"])
-    if "E" in tokens:
-        kwargs["ess_fraction"] = float(tokens["E"])
-    if "R" in tokens:
-        kwargs["reward_model"] = "regression"
-        kwargs["reward_history"] = int(tokens["R"])
-    if "G" in tokens:
-        kwargs["reward_model_kwargs"] = dict(kernel=tokens["G"])
-    if "O" in tokens:
-        kwargs["reward_model_kwargs"] = dict(kwargs.get("reward_model_kwargs", {}), iteration_offsets=True)
-    if "M" in tokens:
-        kwargs["mirrored_sampling"] = True
-    if "C" in tokens:
-        kwargs["common_random_numbers"] = True
-    if "Z" in tokens:
-        kwargs["normalize_observations"] = True
-    kwargs.update(_prototype_kwargs(name, tokens))
-    return kwargs
-
-
-#: The package's noise options (``reward_model_kwargs`` of ``kernel="independent"``) by variant token, without ``N``.
-PACKAGE_NOISE_TOKENS = {"P": ("noise_probes", int), "V": ("noise_scale", float), "U": ("noise_pool", int)}
-
-
-def _prototype_kwargs(name: str, tokens: dict[str, str]) -> dict[str, Any]:
-    """
-    The research prototypes' settings of a variant name (tokens ``N``, ``P``, ``V``, ``W``, ``X``, ``Y``, ``Q``), or,
-    with ``Gindependent`` and no ``N``, the package's noise options (``P<m>`` ``noise_probes``, ``V<x>``
-    ``noise_scale``, ``U<n>`` ``noise_pool``).
-    """
-    kwargs: dict[str, Any] = {}
-    if "N" not in tokens and tokens.get("G") == "independent":
-        options = {key: kind(tokens[t]) for t, (key, kind) in PACKAGE_NOISE_TOKENS.items() if t in tokens}
-        if options:
-            kwargs["reward_model_kwargs"] = dict(kernel="independent", **options)
-        tokens = {t: v for t, v in tokens.items() if t not in PACKAGE_NOISE_TOKENS}
-    prototype = {
-        "P": ("noise_probes", int),
-        "V": ("noise_scale", float),
-        "X": ("split_weights", bool),
-        "W": ("noise_ramp", bool),
-        "Y": ("noise_snr", bool),
-    }
-    for token, (key, kind) in prototype.items():
-        if token in tokens:
-            if "N" not in tokens:
-                raise ValueError(f"variant {name}: {token} needs N (the noise-probe prototype)")
-            kwargs[key] = True if kind is bool else kind(tokens[token])
-    if "Q" in tokens:
-        if "R" not in tokens or "N" in tokens:
-            raise ValueError(f"variant {name}: Q (the action-kernel prototype) needs R<n> and no N")
-        kwargs["action_states"] = int(tokens["Q"])
-    return kwargs
-
-
-def variant_class(name: str) -> type:
-    """The class a variant trains: the ``Q`` or ``N`` token's research prototype, else VBPPE or EPHE-RW."""
     from sb3_vbppe import EPHERW, VBPPE
 
-    algo = parse_variant(name)[0]
-    letters = {token[0] for token in name[len(algo) + 1 :].split("_")}
-    if "Q" in letters:
-        from benchmarks.research.action_kernel import ActionKernelVBPPE
+    named = named_settings(name)
+    if named is not None:
+        algo, kwargs = named
+        return algo, {"vbppe": VBPPE, "ephe_rw": EPHERW}[algo], kwargs
+    algo = variant_tokens.parse_variant(name)[0]
+    return algo, variant_tokens.variant_class(name), variant_tokens.variant_kwargs(name)
 
-        return ActionKernelVBPPE
-    if "N" in letters:
-        if algo != "vbppe":
-            raise ValueError(f"variant {name}: N (the noise-probe prototype) is VBPPE's")
-        from benchmarks.noise_probes import NoiseProbeVBPPE
 
-        return NoiseProbeVBPPE
-    return {"VBPPE": VBPPE, "EPHERW": EPHERW}[ALGOS[algo][0]]
+def n_envs_of(kwargs: dict[str, Any], population: int, episodes: int) -> int:
+    """One env per episode of an iteration (common random numbers need it), the reward model's extra episodes too."""
+    from sb3_vbppe.vbppe.vbppe import reward_model_argument
+
+    reward_model = kwargs.get("reward_model")
+    extra = None if reward_model is None else reward_model_argument(reward_model, {}).extra_episodes()
+    return population * episodes + (0 if extra is None else len(extra.rows) * episodes)
+
+
+def population_and_episodes(name: str) -> tuple[int, int]:
+    """``(J, K)`` of a variant (ARS: the episodes of one update, 1)."""
+    if name in ANCHORS:
+        return ANCHORS[name], 1
+    _, _, kwargs = settings(name)
+    return int(kwargs.get("population_size", 26)), int(kwargs.get("n_eval_episodes", 26))
 
 
 def sweep_variants(sweep: str, reuse_j: int, reuse_k: int) -> list[str]:
+    """The sweeps of ``sample_efficiency.md`` (in the token spelling its runs were recorded in)."""
+    name, algos = variant_tokens.variant_name, variant_tokens.ALGOS
     if sweep == "k":
-        return [variant_name(a, j, k) for a in ALGOS for j in (26, 52) for k in (4, 8, 13, 26)]
-    return [variant_name(a, reuse_j, reuse_k, reuse) for a in ALGOS for reuse in (1, 2, 4)]
+        return [name(a, j, k) for a in algos for j in (26, 52) for k in (4, 8, 13, 26)]
+    return [name(a, reuse_j, reuse_k, reuse) for a in algos for reuse in (1, 2, 4)]
 
 
 def run_one(job: tuple[str, int, int, int, Path]) -> str:
@@ -187,11 +112,9 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
     th.set_num_threads(1)
     if variant == ARS_VARIANT:
         return run_ars(seed, budget, eval_every, out)
-    _, population, episodes, _ = parse_variant(variant)
-    algo = variant_class(variant)
-    kwargs = variant_kwargs(variant)
-    probes = int(kwargs.get("reward_model_kwargs", {}).get("noise_probes", 0))  # the package's probes need their envs
-    model = algo("MlpPolicy", make_vec_pendulum(population * episodes + probes, seed=seed), seed=seed, **kwargs)
+    _, algo, kwargs = settings(variant)
+    population, episodes = population_and_episodes(variant)
+    model = algo("MlpPolicy", make_vec_pendulum(n_envs_of(kwargs, population, episodes), seed=seed), seed=seed, **kwargs)
     rows: list[dict[str, Any]] = []
     marks = sorted({*range(eval_every, budget + 1, eval_every), *BUDGETS})
     pending = [m for m in marks if m <= budget]
@@ -325,6 +248,11 @@ def _median_iqr(values: list[float], scale: float = 1.0, fmt: str = "{:.2f}", no
     return f"{show(q2)} [{show(q1)}, {show(q3)}]"
 
 
+def _sort_key(variant: str) -> tuple[str, int, int, str]:
+    population, episodes = population_and_episodes(variant)
+    return variant.split("_")[0], population, episodes, variant
+
+
 def report(out: Path) -> str:
     curves = load_curves(out)
     lines = [
@@ -334,7 +262,7 @@ def report(out: Path) -> str:
         + " | final u* | entropy / param at the end |",
         "|---|---:|---:|---:|---:|---:|" + "---:|" * len(BUDGETS) + "---:|---:|---:|---:|---:|---|---:|---:|",
     ]
-    for variant in sorted(curves, key=lambda v: (parse_variant(v)[0], parse_variant(v)[1:])):
+    for variant in sorted(curves, key=_sort_key):
         runs = curves[variant]
         cells = [variant, str(len(runs))]
         for threshold in THRESHOLDS:
@@ -365,26 +293,31 @@ def figure(curves: dict[str, list[dict[str, np.ndarray]]], out: Path) -> None:
     import matplotlib.pyplot as plt
 
     def extras(variant: str) -> str:
-        algo = parse_variant(variant)[0]
+        algo = variant_tokens.parse_variant(variant)[0]
         return "_".join(t for t in variant[len(algo) + 1 :].split("_") if t[0] in "ASDERGMCNPVWXZQ")
 
-    # Panels: per algorithm, the K sweep for each J; the reuse sweep with its L = 0 baseline; other settings.
+    # Panels: per algorithm, the K sweep for each J; the reuse sweep with its L = 0 baseline; other settings (the
+    # token names of the recorded runs); the named settings; the anchors.
     panels: dict[tuple[str, str], list[tuple[str, str]]] = {}
     for variant in curves:
-        algo, population, episodes, reuse = parse_variant(variant)
-        if algo == "ars":
-            panels.setdefault((algo, "the RL Zoo's Pendulum-v1 entry"), []).append((variant, variant))
-        elif extras(variant):
+        if variant in ANCHORS:
+            panels.setdefault(("ars", "the RL Zoo's Pendulum-v1 entry"), []).append((variant, variant))
+            continue
+        if not variant_tokens.is_token_name(variant):
+            panels.setdefault((variant.split("_")[0], "named settings"), []).append((variant, variant))
+            continue
+        algo, population, episodes, reuse = variant_tokens.parse_variant(variant)
+        if extras(variant):
             panels.setdefault((algo, "other settings"), []).append((variant, variant[len(algo) + 1 :]))
         elif reuse:
             panels.setdefault((algo, f"J={population}, K={episodes}, reuse"), []).append((variant, f"L={reuse}"))
         else:
             panels.setdefault((algo, f"J={population}"), []).append((variant, f"K={episodes}"))
     for (algo, title), members in panels.items():
-        members.sort(key=lambda member: (parse_variant(member[0])[2:], member[1]))
+        members.sort(key=lambda member: (_sort_key(member[0])[1:3], member[1]))
         if title.endswith("reuse"):
             population, episodes = (int(x.split("=")[1]) for x in title.split(", ")[:2])
-            base = variant_name(algo, population, episodes)
+            base = variant_tokens.variant_name(algo, population, episodes)
             if base in curves:
                 members.insert(0, (base, "L=0"))
     keys = sorted(panels)
@@ -425,7 +358,13 @@ def figure(curves: dict[str, list[dict[str, np.ndarray]]], out: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sweep", choices=["k", "reuse"], default="k")
-    parser.add_argument("--variants", nargs="*", default=None, help="explicit variant names, e.g. vbppe_J26_K8_L2")
+    parser.add_argument(
+        "--variants",
+        nargs="*",
+        default=None,
+        help="named settings of benchmarks.variants (e.g. vbppe_pooled_noise_j52), ars_zoo, or token names of the "
+        "recorded runs (e.g. vbppe_J26_K8_L2)",
+    )
     parser.add_argument("--reuse-j", type=int, default=26)
     parser.add_argument("--reuse-k", type=int, default=8)
     parser.add_argument("--workers", type=int, default=2)

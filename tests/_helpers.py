@@ -1,4 +1,7 @@
-"""What several test modules share: the small models, the step counts of their iterations, and state comparisons."""
+"""
+What several test modules share: the small models, the step counts of their iterations, state comparisons, and an
+evaluator that records what it ran.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +11,7 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_vbppe import EPHERW, VBPPE
+from sb3_vbppe.rollout import InProcessEvaluator
 
 ALGOS = [VBPPE, EPHERW]
 # A small model: J = 4 candidates of K = 4 episodes, 3 acting members, one hidden layer of 8
@@ -63,3 +67,31 @@ def assert_unchanged(before: dict[str, th.Tensor], model, policy: bool = True) -
     assert before.keys() == after.keys()
     for name in before:
         assert th.equal(before[name], after[name]), f"{name} changed"
+
+
+def reward_model_state(model) -> dict[str, th.Tensor]:
+    """Copies of the reward model's state (the buffers of ``model.reward_model_state``, by ``<module>.<buffer>``)."""
+    return {
+        f"{name}.{key}": value.clone()
+        for name, module in model.reward_model_state.items()
+        for key, value in module.state_dict().items()
+    }
+
+
+def assert_equal_tensors(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> None:
+    """The same keys and, under each, bit for bit the same tensor."""
+    assert a.keys() == b.keys()
+    for name in a:
+        assert th.equal(a[name], b[name]), f"{name} differs"
+
+
+class Recording(InProcessEvaluator):
+    """The in-process engine, keeping every request and its result (``calls``)."""
+
+    def __init__(self):
+        self.calls = []
+
+    def evaluate(self, request, sink):
+        result = super().evaluate(request, sink)
+        self.calls.append((request, result))
+        return result

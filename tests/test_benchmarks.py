@@ -114,9 +114,9 @@ def test_sample_efficiency_ars_baseline(tmp_path):
     pytest.importorskip("sb3_contrib")
     pytest.importorskip("rl_zoo3")
     from benchmarks._runs import read_curve
-    from benchmarks.sample_efficiency import ARS_VARIANT, parse_variant
+    from benchmarks.sample_efficiency import ARS_VARIANT, population_and_episodes
 
-    assert parse_variant(ARS_VARIANT) == ("ars", 8, 1, 0)
+    assert population_and_episodes(ARS_VARIANT) == (8, 1)
     args = ["benchmarks.sample_efficiency", "--variants", ARS_VARIANT, "--seeds", "1", "--first-seed", "3"]
     out = run(*args, "--budget", "16000", "--eval-every", "6400", "--workers", "1", "--output", str(tmp_path))
     assert re.search(rf"\| {ARS_VARIANT} \| 1 \|", out)
@@ -128,107 +128,52 @@ def test_sample_efficiency_ars_baseline(tmp_path):
     assert "0 runs to do" in run(*args, "--budget", "16000", "--eval-every", "6400", "--output", str(tmp_path))
 
 
-def _prototype(variant: str, iterations: int):
-    from benchmarks.sample_efficiency import variant_class, variant_kwargs
+def test_named_settings_build_and_their_recorded_token_names_are_the_same_settings():
+    """Every named variant builds; where it names the token spelling of its recorded runs, that gives the same model."""
+    from benchmarks.research import variant_tokens
+    from benchmarks.sample_efficiency import n_envs_of, settings
+    from benchmarks.variants import VARIANTS
     from sb3_vbppe.envs import make_vec_pendulum
 
-    kwargs = variant_kwargs(variant)
-    env = make_vec_pendulum(kwargs["population_size"] * kwargs["n_eval_episodes"], seed=3)
-    model = variant_class(variant)("MlpPolicy", env, seed=3, **kwargs)
-    steps_per_iteration = 200 * (kwargs["population_size"] + kwargs.get("noise_probes", 0))
-    return model.learn(iterations * steps_per_iteration), steps_per_iteration
+    def build(name):
+        _, algo, kwargs = settings(name)
+        population, episodes = kwargs.get("population_size", 26), kwargs.get("n_eval_episodes", 26)
+        return algo("MlpPolicy", make_vec_pendulum(n_envs_of(kwargs, population, episodes)), seed=0, **kwargs)
+
+    for name, entry in VARIANTS.items():
+        model = build(name)
+        if "recorded_as" in entry:
+            old = build(entry["recorded_as"])
+            assert type(old) is type(model) and old.reward_model == model.reward_model, name
+            for key in ("population_size", "n_eval_episodes", "kl_bound", "ess_fraction", "common_random_numbers"):
+                assert getattr(old, key) == getattr(model, key), (name, key)
+    assert variant_tokens.variant_kwargs("vbppe_J26_K1_R0_Gnone_C")["reward_model"].__class__.__name__ == "SampleMean"
+    with pytest.raises(ValueError, match=r"retired in 0\.3\.0"):
+        settings("vbppe_J4_K1_R0_Gnone_C_N_P2")
+    with pytest.raises(ValueError, match="neither a named variant"):
+        settings("no_such_variant")
 
 
-def test_noise_probe_prototype_without_noise_is_vbppe():
-    """With no noise source (K = 1, no probes) the prototype's iteration is VBPPE's, draw for draw."""
-    from sb3_vbppe import VBPPE
+def test_sample_efficiency_runs_a_named_setting_with_a_step_control(tmp_path):
+    """A named setting with probes and a step control: its envs (J + probes), its curve, and a resume."""
+    pytest.importorskip("matplotlib")
+    from benchmarks import variants
 
-    prototype, _ = _prototype("vbppe_J4_K1_R0_Gnone_C_N", 3)
-    assert type(prototype).__name__ == "NoiseProbeVBPPE"
-    reference, _ = _prototype("vbppe_J4_K1_R0_Gnone_C", 3)
-    assert type(reference) is VBPPE
-    for name in ("loc", "scale"):
-        assert th_equal(getattr(prototype.search_distribution, name), getattr(reference.search_distribution, name))
-    assert np.array_equal(prototype.last_iteration.v_tilde, np.zeros(4))
+    variants.VARIANTS["tiny_csa"] = dict(
+        algo="vbppe",
+        population_size=4,
+        n_eval_episodes=1,
+        common_random_numbers=True,
+        reward_model="PooledNoise(probes=2)",
+        step_control="CumulativeStepSize()",
+    )
+    try:
+        from benchmarks.sample_efficiency import run_one
 
-
-def th_equal(a, b) -> bool:
-    return bool((a == b).all())
-
-
-def test_noise_probes_count_their_steps_and_split_the_update():
-    from benchmarks.sample_efficiency import variant_class, variant_kwargs
-    from sb3_vbppe.common.temperature import solve_temperature
-    from sb3_vbppe.envs import make_vec_pendulum
-
-    model, steps = _prototype("vbppe_J4_K1_R0_Gnone_C_N_P2_V0.5", 2)
-    assert model.num_timesteps == 2 * steps  # the 2 probe episodes per iteration are counted
-    assert len(model.noise_ring) == 2 and all(dof == 1 for _, dof in model.noise_ring)
-    noise = sum(ss for ss, _ in model.noise_ring) / 2
-    assert noise > 0 and np.allclose(model.last_iteration.v_tilde, 0.5 * noise)
-
-    # Split weights: the location is eq. 6 with the v_tilde = 0 weights, the scale eq. 6 with the noise weights.
-    variant = "vbppe_J4_K1_R0_Gnone_C_N_P2_X"
-    kwargs = variant_kwargs(variant)
-    model = variant_class(variant)("MlpPolicy", make_vec_pendulum(4, seed=5), seed=5, **kwargs)
-    before = model.search_distribution.clone()
-    model.learn(steps)
-    last = model.last_iteration
-    assert last.v_tilde[0] > 0
-    log_prob = before.log_prob(th_tensor(last.theta)).numpy()
-    distributions = []
-    for v in (np.zeros(4), last.v_tilde):
-        solution = solve_temperature(last.r_tilde, v, log_prob, model.alpha_, model.kl_bound, model.ess_bound, None)
-        distribution = before.clone()
-        distribution.update(last.theta, 4 * solution.weights)
-        distributions.append(distribution)
-    assert th_equal(model.search_distribution.loc, distributions[0].loc)
-    assert th_equal(model.search_distribution.scale, distributions[1].scale)
-    assert not th_equal(distributions[0].scale, distributions[1].scale)  # the noise changed the weights
-    with pytest.raises(ValueError, match="noise_probes"):
-        _prototype("vbppe_J4_K2_R0_Gnone_C_N_P2", 1)
-
-
-def _per_iteration(variant: str, seed: int, iterations: int, measure) -> list:
-    """Train the prototype ``variant`` (J + 2 probes of Pendulum's 200 steps) and ``measure(model, pooled noise)``."""
-    from benchmarks._runs import EachIteration
-    from benchmarks.sample_efficiency import parse_variant, variant_class, variant_kwargs
-    from sb3_vbppe.envs import make_vec_pendulum
-
-    population = parse_variant(variant)[1]
-    kwargs = variant_kwargs(variant)
-    model = variant_class(variant)("MlpPolicy", make_vec_pendulum(population, seed=seed), seed=seed, **kwargs)
-    seen = []
-
-    def record(m):
-        seen.append(measure(m, sum(ss for ss, _ in m.noise_ring) / sum(dof for _, dof in m.noise_ring)))
-
-    model.learn(iterations * 200 * (population + 2), callback=EachIteration(record))
-    return seen
-
-
-def test_noise_ramp_grows_the_factor_over_the_run():
-    variant = "vbppe_J4_K1_R0_Gnone_C_N_P2_V0.5_W"
-    seen = _per_iteration(variant, 3, 4, lambda m, noise: m.last_iteration.v_tilde[0] / (0.5 * noise))
-    assert seen == pytest.approx([0.25, 0.5, 0.75, 1.0])  # num_timesteps / total_timesteps after each iteration
-
-
-def test_noise_snr_sets_the_factor_by_the_noise_share_of_the_spread():
-    def measure(m, noise):
-        last = m.last_iteration
-        share = min(1.0, noise / float(np.var(last.r_tilde, ddof=1)))
-        return last.v_tilde, 0.5 * share * noise, last.reward_diagnostics["noise_factor"]
-
-    seen = _per_iteration("vbppe_J6_K1_R0_Gnone_C_N_P2_V0.5_Y", 4, 3, measure)
-    assert len(seen) == 3
-    for v_tilde, expected, factor in seen:
-        assert np.allclose(v_tilde, expected) and 0 < factor <= 0.5
-
-
-def th_tensor(x):
-    import torch as th
-
-    return th.as_tensor(np.array(x))
+        summary = run_one(("tiny_csa", 0, 4800, 2400, tmp_path))
+    finally:
+        del variants.VARIANTS["tiny_csa"]
+    assert "tiny_csa seed 0" in summary and (tmp_path / "curves" / "tiny_csa_seed0.csv").exists()
 
 
 def test_mujoco_benchmark_ray_flags_fail_early():

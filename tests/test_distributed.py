@@ -19,11 +19,20 @@ from stable_baselines3.common.env_util import make_vec_env
 from sb3_vbppe import EPHERW, VBPPE
 from sb3_vbppe.common.policies import ParameterPolicy
 from sb3_vbppe.rollout import job_seeds
+from sb3_vbppe.vbppe import GaussianProcess, PooledNoise
 
 ray = pytest.importorskip("ray")  # the `ray` extra; CI installs it
 
 from sb3_vbppe.distributed import RayEvaluator, WorkerError  # noqa: E402
-from tests._helpers import ITER, SMALL, assert_same_state, assert_unchanged, search_state  # noqa: E402
+from tests._helpers import (  # noqa: E402
+    ITER,
+    SMALL,
+    assert_equal_tensors,
+    assert_same_state,
+    assert_unchanged,
+    reward_model_state,
+    search_state,
+)
 from tests.recorded_runs import RAY_CASES, run_ray_case  # noqa: E402
 from tests.test_recorded_runs import assert_matches_recording, skip_unless_recording_machine  # noqa: E402
 
@@ -130,35 +139,39 @@ def test_same_run_for_any_layout(algo, two_workers, other_layouts):
     np.testing.assert_allclose(model.last_iteration.returns, reference.last_iteration.returns, rtol=1e-9)
 
 
-def test_regression_mirrored_and_common_random_numbers_same_for_any_layout(two_workers, other_layouts):
-    """The reward regression's data, mirrored pairs and shared episode seeds: one run whatever the layout."""
-    options = dict(SMALL, n_eval_episodes=2, reward_model="regression", reward_history=2)
-    options |= dict(mirrored_sampling=True, common_random_numbers=True)
+def test_gaussian_process_mirrored_and_common_random_numbers_same_for_any_layout(two_workers, other_layouts):
+    """The Gaussian process's data, mirrored pairs and shared episode seeds: one run whatever the layout."""
+    options = dict(SMALL, n_eval_episodes=2, mirrored_sampling=True, common_random_numbers=True)
     steps = 3 * ITER // 2  # K = 2 of SMALL's 4: three iterations
-    reference = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **options).learn(steps, log_interval=None)
+    # A reward model holds its algorithm's state: one each.
+    reference = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, reward_model=GaussianProcess(history=2), **options)
+    reference.learn(steps, log_interval=None)
     assert reference.n_iterations == 3 and reference.last_iteration.reward_fallback is None
     returns = reference.last_iteration.returns
     assert len(set(returns[:, 0])) > 1  # the candidates differ, their episodes' initial states do not
     evaluator = other_layouts["three_chunked"]
-    model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, **options).learn(steps, log_interval=None)
+    model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, reward_model=GaussianProcess(history=2), **options)
+    model.learn(steps, log_interval=None)
     assert_same_state(reference, model)
-    for key, value in reference.reward_buffer.state_dict().items():
-        assert th.equal(value, model.reward_buffer.state_dict()[key]), key
+    assert int(model.reward_model.reward_buffer.filled) == 2
+    assert_equal_tensors(reward_model_state(reference), reward_model_state(model))
 
 
 def test_noise_probes_same_for_any_layout(two_workers, other_layouts):
     """The probes are rows of the iteration's request with their own seeds: one run whatever the layout."""
-    noise = dict(kernel="independent", noise_probes=2, noise_pool=2, noise_scale=0.5)
-    options = dict(SMALL, n_eval_episodes=1, reward_model="regression", reward_model_kwargs=noise, common_random_numbers=True)
+    options = dict(SMALL, n_eval_episodes=1, common_random_numbers=True)
     steps = 3 * (4 + 2) * 200  # three iterations of J = 4 candidates and 2 probes
-    reference = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, **options).learn(steps, log_interval=None)
+    noise = dict(probes=2, pool=2, scale=0.5)
+    reference = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=two_workers, reward_model=PooledNoise(**noise), **options)
+    reference.learn(steps, log_interval=None)
     assert reference.n_iterations == 3 and reference.num_timesteps == steps
     assert reference.last_iteration.v_tilde[0] > 0
-    model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=other_layouts["three_chunked"], **options)
+    evaluator = other_layouts["three_chunked"]
+    model = VBPPE("MlpPolicy", "Pendulum-v1", evaluator=evaluator, reward_model=PooledNoise(**noise), **options)
     model.learn(steps, log_interval=None)
     assert_same_state(reference, model)
-    for key, value in reference.noise_buffer.state_dict().items():
-        assert th.equal(value, model.noise_buffer.state_dict()[key]), key
+    assert int(model.reward_model.noise_buffer.filled) == 2
+    assert_equal_tensors(reward_model_state(reference), reward_model_state(model))
 
 
 def test_observation_normalisation_same_for_any_layout():

@@ -12,7 +12,6 @@ import copy
 import functools
 import math
 import pickle
-import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -30,9 +29,9 @@ from sb3_vbppe.common.obs_norm import ObservationNormalizer
 from sb3_vbppe.common.policies import ParameterPolicy
 from sb3_vbppe.envs import VecPendulum, make_vec_pendulum
 from sb3_vbppe.envs import pendulum as pendulum_module
-from sb3_vbppe.rollout import BatchedNetwork, Evaluator, PopulationResult, job_seeds, make_slots, run_jobs
+from sb3_vbppe.rollout import BatchedNetwork, Evaluator, job_seeds, make_slots, run_jobs
 from sb3_vbppe.rollout.moments import JobMoments, ObservationMoments
-from tests._helpers import ALGOS, ITER, SMALL, assert_same_state, make
+from tests._helpers import ALGOS, ITER, SMALL, make
 
 N_ENVS = 12
 
@@ -602,34 +601,3 @@ def test_in_process_default_is_an_evaluator_too():
     assert isinstance(_IN_PROCESS, Evaluator) and _IN_PROCESS.needs_learner_env
     model = make(VBPPE, make_vec_env("Pendulum-v1", n_envs=4, seed=0))
     assert model.evaluator is None
-
-
-def test_an_evaluator_of_the_0_2_0_interface_still_works_with_a_warning():
-    """evaluate(algo, candidates, n_episodes, callback, env_seed) with the 0.2.0 helpers: the same run as in-process."""
-    from sb3_vbppe.common.evaluation import report_finished_episodes
-
-    class OldStyle(Evaluator):
-        def __init__(self, env):
-            self.env = env
-
-        def evaluate(self, algo, candidates, n_episodes, callback, env_seed):
-            from sb3_vbppe.common.rollout import evaluate_population
-
-            return evaluate_population(algo, self.env, candidates, n_episodes, callback, env_seed)
-
-    class CountsOnly(Evaluator):
-        def evaluate(self, algo, candidates, n_episodes, callback, env_seed):
-            infos = [{"episode": {"r": -1.0, "l": 2, "t": 0.0}}] * (candidates.shape[0] * n_episodes)
-            assert report_finished_episodes(algo, callback, 2 * len(infos), infos)
-            shape = (candidates.shape[0], n_episodes)
-            return PopulationResult(-np.ones(shape), np.full(shape, 2))
-
-    reference = make(VBPPE, make_vec_pendulum(16)).learn(2 * ITER, log_interval=None)
-    with pytest.warns(DeprecationWarning, match="0.2.0 signature"):
-        old = make(VBPPE, make_vec_pendulum(16), evaluator=OldStyle(make_vec_pendulum(16)))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        old.learn(2 * ITER, log_interval=None)
-        counted = make(VBPPE, evaluator=CountsOnly()).learn(64, log_interval=None)
-    assert_same_state(reference, old)
-    assert counted.num_timesteps == 64 and counted.n_iterations == 2 and len(counted.ep_info_buffer) == 32

@@ -1,4 +1,7 @@
-"""VBPPE's noise options of ``kernel="independent"``: noise probes at ``K = 1``, the pooled noise and its factor."""
+"""
+:class:`~sb3_vbppe.vbppe.reward_models.PooledNoise`'s options: noise probes at ``K = 1`` (the reward model's extra
+episodes, :meth:`~sb3_vbppe.rollout.evaluator.PopulationRequest.with_extra_rows`), the pool and the scale.
+"""
 
 import math
 
@@ -11,40 +14,30 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_vbppe import VBPPE
-from sb3_vbppe.common.noise_probes import NoiseHistory, noise_sums, probe_state_offsets
+from sb3_vbppe.common.reward_model import RewardModelContext, ScoredCandidates
 from sb3_vbppe.envs import make_vec_pendulum
-from sb3_vbppe.rollout import InProcessEvaluator, job_seeds, run_vec_env
-from tests._helpers import assert_unchanged, search_state
+from sb3_vbppe.rollout import PopulationRequest, job_seeds, run_vec_env
+from sb3_vbppe.vbppe import PooledNoise
+from sb3_vbppe.vbppe.noise import NoiseHistory, noise_sums, pooled_noise_variance
+from tests._helpers import Recording, assert_equal_tensors, assert_unchanged, search_state
 
 J, M = 6, 2  # candidates and probes per iteration
 ITER = (J + M) * 200  # Pendulum steps of one iteration with probes
-NOISE = dict(kernel="independent", noise_probes=M, noise_pool=3, noise_scale=0.5)
+NOISE = dict(probes=M, pool=3, scale=0.5)
 PROBES = dict(
     population_size=J,
     n_eval_episodes=1,
     ensemble_size=3,
     policy_kwargs=dict(net_arch=[8]),
     seed=0,
-    reward_model="regression",
-    reward_model_kwargs=NOISE,
     common_random_numbers=True,
 )
 
 
-def probe_model(n_envs=J + M, **kwargs):
-    return VBPPE("MlpPolicy", make_vec_pendulum(n_envs, seed=0), **(PROBES | kwargs))
-
-
-class Recording(InProcessEvaluator):
-    """The in-process engine, keeping every request and result."""
-
-    def __init__(self):
-        self.calls = []
-
-    def evaluate(self, request, sink):
-        result = super().evaluate(request, sink)
-        self.calls.append((request, result))
-        return result
+def probe_model(n_envs=J + M, noise=None, **kwargs):
+    """VBPPE with a fresh ``PooledNoise(**NOISE)`` (or ``noise``'s options; a reward model serves one algorithm)."""
+    reward_model = PooledNoise(**(NOISE if noise is None else noise))
+    return VBPPE("MlpPolicy", make_vec_pendulum(n_envs, seed=0), **(PROBES | dict(reward_model=reward_model) | kwargs))
 
 
 class _Sink:
@@ -68,11 +61,38 @@ def two_way_residual_brute_force(table):
 def test_job_seeds_with_state_offsets():
     np.testing.assert_array_equal(job_seeds(10, 6, 1, np.array([0, 0, 0, 0, 1, 1])), [10, 10, 10, 10, 11, 11])
     np.testing.assert_array_equal(job_seeds(10, 4, 2, np.array([0, 2])), [10, 11, 12, 13])
-    np.testing.assert_array_equal(probe_state_offsets(3, 2, 1), [0, 0, 0, 1, 1])
     with pytest.raises(ValueError, match="one entry per candidate"):
         job_seeds(10, 4, 2, np.array([0, 2, 2]))
     with pytest.raises(ValueError, match="common random numbers only"):
         job_seeds(10, 4, None, np.array([0, 0, 0, 0]))
+
+
+@pytest.mark.parametrize("n_episodes", [1, 2])
+def test_with_extra_rows_appends_the_rows_from_a_second_set_of_shared_states(n_episodes):
+    """The rows again at the end; under common random numbers with seed shift K (0.2.0's probe offsets)."""
+    candidates = np.arange(3 * 2, dtype=np.float32).reshape(3, 2)
+    request = PopulationRequest(None, candidates, n_episodes, env_seed=10, common_random_numbers=True)
+    extended = request.with_extra_rows(np.array([2, 0]))
+    np.testing.assert_array_equal(extended.candidates, candidates[[0, 1, 2, 2, 0]])
+    # 0.2.0's probe_state_offsets(J, m, K): 0 for the J candidates, K for the m rows.
+    np.testing.assert_array_equal(extended.state_offsets, np.r_[np.zeros(3), np.full(2, n_episodes)])
+    k = n_episodes
+    first, second = [10 + e for e in range(k)], [10 + k + e for e in range(k)]
+    np.testing.assert_array_equal(extended.job_seeds(), first * 3 + second * 2)
+    assert request.state_offsets is None and request.candidates.shape == (3, 2)  # a new request
+    assert (extended.n_candidates, extended.n_jobs) == (5, 5 * k)
+    # Again: the new rows keep the offsets already there.
+    twice = extended.with_extra_rows(np.array([4]))
+    np.testing.assert_array_equal(twice.state_offsets, np.r_[extended.state_offsets, k])
+    np.testing.assert_array_equal(twice.candidates[5], candidates[0])
+    # Without common random numbers every episode has its own seed, and no offsets.
+    independent = PopulationRequest(None, candidates, n_episodes, env_seed=10).with_extra_rows(np.array([1]))
+    assert independent.state_offsets is None
+    np.testing.assert_array_equal(independent.job_seeds(), 10 + np.arange(4 * k))
+    np.testing.assert_array_equal(request.with_extra_rows(np.array([], dtype=int)).candidates, candidates)
+    for rows in (np.array([3]), np.array([-1]), np.array([[0]])):
+        with pytest.raises(ValueError, match=r"rows must be a 1-D array of candidate indices in \[0, 3\)"):
+            request.with_extra_rows(rows)
 
 
 def test_noise_sums_and_history():
@@ -107,7 +127,7 @@ def test_probes_run_with_the_population_from_a_second_shared_state():
     second_state = int(request.env_seed) + 1
     alone = run_vec_env(model.policy, make_vec_pendulum(1), request.candidates[:1], 1, second_state, _Sink(), True)
     assert alone.returns[0, 0] == result.returns[J, 0]
-    # v_tilde = noise_scale * (pooled two-way residual of the last noise_pool iterations' probe tables) / K.
+    # v_tilde = scale * (pooled two-way residual of the last pool iterations' probe tables) / K.
     sums = [two_way_residual_brute_force(t.tolist()) for t in tables[-3:]]
     expected = 0.5 * sum(s for s, _ in sums) / sum(d for _, d in sums)
     last = model.last_iteration
@@ -118,7 +138,7 @@ def test_probes_run_with_the_population_from_a_second_shared_state():
 
 def test_without_common_random_numbers_the_probes_are_a_second_episode():
     recording = Recording()
-    model = probe_model(evaluator=recording, common_random_numbers=False, reward_model_kwargs=dict(NOISE, noise_pool=1))
+    model = probe_model(evaluator=recording, common_random_numbers=False, noise=NOISE | dict(pool=1))
     model.learn(ITER)
     request, result = recording.calls[0]
     assert len(set(request.job_seeds())) == J + M  # every episode from its own seed
@@ -128,42 +148,45 @@ def test_without_common_random_numbers_the_probes_are_a_second_episode():
 
 
 def test_shifted_or_scaled_fitness_moves_the_estimate_with_it():
-    model = probe_model()
     rng = np.random.default_rng(1)
-    fitness, table = rng.normal(size=(J, 1)) * 100, rng.normal(size=(M, 2)) * 100
-    theta = np.zeros((J, model.policy.n_params))
-    model._probe_table = table
-    base = model._estimate_rewards(theta, fitness)
-    model.noise_buffer = NoiseHistory(3)  # as fresh as the first
-    model._probe_table = 3.0 * table - 500.0
-    moved = model._estimate_rewards(theta, 3.0 * fitness - 500.0)
+    fitness, extra = rng.normal(size=(J, 1)) * 100, rng.normal(size=(M, 1)) * 100
+    theta, loc, scale = np.zeros((J, 5)), np.zeros(5), np.ones(5)
+
+    def estimate(fitness, extra):
+        model = PooledNoise(**NOISE)  # each as fresh as the other
+        model.bind(RewardModelContext(population_size=J, n_eval_episodes=1, n_params=5, common_random_numbers=True))
+        return model.estimate(ScoredCandidates(theta, fitness, loc, scale, extra_fitness=extra))
+
+    base = estimate(fitness, extra)
+    moved = estimate(3.0 * fitness - 500.0, 3.0 * extra - 500.0)
     np.testing.assert_allclose(moved.r_tilde, 3.0 * base.r_tilde - 500.0)
     np.testing.assert_allclose(moved.v_tilde, 9.0 * base.v_tilde)
+    # v_tilde = scale * (two-way residual of the probes' table of main and extra fitness) / K
+    ss, dof = two_way_residual_brute_force(np.column_stack([fitness[:M, 0], extra[:, 0]]).tolist())
+    np.testing.assert_allclose(base.v_tilde, 0.5 * ss / dof, rtol=1e-12)
 
 
-def test_noise_scale_and_pool_at_two_episodes():
-    """At K >= 2 the replicates give the noise; pooled over noise_pool iterations and scaled, without probes."""
-    kwargs = dict(n_eval_episodes=2, reward_model_kwargs=dict(kernel="independent", noise_pool=2, noise_scale=0.25))
+def test_scale_and_pool_at_two_episodes():
+    """At K >= 2 the replicates give the noise; pooled over `pool` iterations and scaled, without probes."""
     recording = Recording()
-    model = probe_model(n_envs=2 * J, evaluator=recording, **kwargs).learn(2 * 2 * J * 200)
+    model = probe_model(n_envs=2 * J, evaluator=recording, n_eval_episodes=2, noise=dict(pool=2, scale=0.25))
+    model.learn(2 * 2 * J * 200)
     sums = [noise_sums(result.returns, True) for _, result in recording.calls]
     expected = 0.25 * sum(s for s, _ in sums) / sum(d for _, d in sums) / 2
     np.testing.assert_allclose(model.last_iteration.v_tilde, expected, rtol=1e-12)
 
 
-def test_the_default_independent_kernel_is_unchanged():
-    """Without the noise options, ``"independent"`` is the regression module's estimate (the 0.2.0 runs)."""
-    kwargs = dict(n_eval_episodes=2, reward_model_kwargs=dict(kernel="independent"))
-    model = probe_model(n_envs=2 * J, **kwargs).learn(2 * J * 200)
-    assert model.noise_buffer is None
+def test_the_default_pooled_noise_is_this_iterations_replicates():
+    """Without options, ``PooledNoise()`` is this iteration's two-way residual over K (0.2.0's ``"independent"``)."""
+    model = probe_model(n_envs=2 * J, n_eval_episodes=2, noise={}).learn(2 * J * 200)
+    assert model.reward_model == PooledNoise() and model.reward_model.noise_buffer is None
+    assert len(model.reward_model_state) == 0
     last = model.last_iteration
-    from sb3_vbppe.common.reward_models import pooled_noise_variance
-
     np.testing.assert_array_equal(last.v_tilde, np.full(J, pooled_noise_variance(last.returns, True) / 2))
 
 
 def noise_state(model):
-    return {k: v.clone() for k, v in model.noise_buffer.state_dict().items()}
+    return {k: v.clone() for k, v in model.reward_model.noise_buffer.state_dict().items()}
 
 
 def test_the_pooled_noise_is_saved_loaded_and_resumed_exactly(tmp_path):
@@ -171,13 +194,12 @@ def test_the_pooled_noise_is_saved_loaded_and_resumed_exactly(tmp_path):
     first = probe_model().learn(3 * ITER)
     first.save(tmp_path / "model.zip")
     resumed = VBPPE.load(tmp_path / "model.zip", env=make_vec_pendulum(J + M, seed=0))
-    assert int(resumed.noise_buffer.filled) == 3
+    assert resumed.reward_model == PooledNoise(**NOISE) and int(resumed.reward_model.noise_buffer.filled) == 3
     resumed.learn(2 * ITER, reset_num_timesteps=False)
     assert th.equal(straight.search_distribution.loc, resumed.search_distribution.loc)
-    a, b = noise_state(straight), noise_state(resumed)
-    assert all(th.equal(a[k], b[k]) for k in a)
-    with pytest.raises(ValueError, match="noise_pool"):
-        VBPPE.load(tmp_path / "model.zip", reward_model_kwargs=dict(NOISE, noise_pool=4))
+    assert_equal_tensors(noise_state(straight), noise_state(resumed))
+    with pytest.raises(ValueError, match=r"cannot change at load time.*asked: PooledNoise\(probes=2, pool=4, scale=0.5\)"):
+        VBPPE.load(tmp_path / "model.zip", reward_model=PooledNoise(**NOISE | dict(pool=4)))
 
 
 def test_a_stopped_iteration_leaves_the_pooled_noise_as_it_was():
@@ -189,8 +211,8 @@ def test_a_stopped_iteration_leaves_the_pooled_noise_as_it_was():
             return self.n_calls < 150  # inside the iteration, the probes included
 
     model.learn(ITER, callback=StopSoon(), reset_num_timesteps=False)
-    after = noise_state(model)
-    assert model.n_iterations == 2 and all(th.equal(before[k], after[k]) for k in before)
+    assert model.n_iterations == 2
+    assert_equal_tensors(before, noise_state(model))
 
 
 class _NanFromSecondEpisode(gym.Wrapper):
@@ -215,27 +237,27 @@ def test_a_non_finite_probe_return_stops_and_keeps_the_model():
     def make(i):
         return lambda: Monitor(_NanFromSecondEpisode(gym.make("Pendulum-v1")) if i >= J else gym.make("Pendulum-v1"))
 
-    model = VBPPE("MlpPolicy", DummyVecEnv([make(i) for i in range(J + M)]), **PROBES).learn(ITER)
+    model = VBPPE("MlpPolicy", DummyVecEnv([make(i) for i in range(J + M)]), **PROBES, reward_model=PooledNoise(**NOISE))
+    model.learn(ITER)
     before, noise = search_state(model), noise_state(model)
-    with pytest.raises(ValueError, match="the noise probe of candidate 0 in iteration 2 returned nan"):
+    with pytest.raises(ValueError, match=r"extra episode 0 \(for the reward model\) of row 0 in iteration 2 returned nan"):
         model.learn(ITER, reset_num_timesteps=False)
     assert model.n_iterations == 1
     assert_unchanged(before, model)
-    after = noise_state(model)
-    assert all(th.equal(noise[k], after[k]) for k in noise)
+    assert_equal_tensors(noise, noise_state(model))
 
 
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        (dict(reward_model_kwargs=dict(NOISE, noise_probes=1)), "0 or >= 2"),
-        (dict(reward_model_kwargs=dict(NOISE, noise_probes=-2)), "noise_probes"),
-        (dict(reward_model_kwargs=dict(NOISE, noise_probes=2.0)), "noise_probes"),
-        (dict(reward_model_kwargs=dict(NOISE, noise_probes=J + 1)), r"\[2, population_size=6\]"),
-        (dict(reward_model_kwargs=dict(NOISE, noise_scale=0.0)), "noise_scale"),
-        (dict(reward_model_kwargs=dict(NOISE, noise_scale=math.nan)), "noise_scale"),
-        (dict(reward_model_kwargs=dict(NOISE, noise_pool=0)), "noise_pool"),
-        (dict(reward_model_kwargs=dict(kernel="none", noise_probes=2)), "kernel='independent' only"),
+        (dict(noise=NOISE | dict(probes=1)), "0 or >= 2"),
+        (dict(noise=NOISE | dict(probes=-2)), "probes"),
+        (dict(noise=NOISE | dict(probes=2.0)), "probes"),
+        (dict(noise=NOISE | dict(probes=J + 1)), r"\[2, population_size=6\]"),
+        (dict(noise=NOISE | dict(scale=0.0)), "scale"),
+        (dict(noise=NOISE | dict(scale=math.nan)), "scale"),
+        (dict(noise=NOISE | dict(pool=0)), "pool"),
+        (dict(noise=NOISE | dict(probes=0)), "no replicates to measure the noise"),  # 0.2.0: v_tilde = 0, silently
         (dict(n_eval_episodes=2), "needs n_eval_episodes=1"),
     ],
 )
@@ -245,7 +267,8 @@ def test_bad_noise_options(kwargs, match):
 
 
 def test_in_process_common_random_numbers_count_the_probes_in_n_envs():
-    with pytest.raises(ValueError, match=r"n_envs = population_size \* n_eval_episodes \+ noise_probes = 8"):
+    counted = r"population_size \* n_eval_episodes \+ the extra episodes of PooledNoise\(probes=2, pool=3, scale=0.5\) = 8"
+    with pytest.raises(ValueError, match=rf"n_envs = {counted}"):
         probe_model(n_envs=J)
     with pytest.raises(ValueError, match=r"n_envs <= 8"):
         probe_model(n_envs=9, common_random_numbers=False)

@@ -148,9 +148,9 @@ def test_vec_normalize_fitness_uses_raw_rewards():
     model = make(EPHERW, env)
     model.learn(1, log_interval=None)
     monitor_returns = [ep["r"] for ep in model.ep_info_buffer]
-    assert np.mean(model._reward_estimate(model.last_iteration.returns)[0]) == pytest.approx(
-        np.mean(monitor_returns), rel=1e-5
-    )
+    # EPHE-RW's reward model (SampleMean) scores each candidate by its mean raw return.
+    assert np.mean(model.last_iteration.r_tilde) == pytest.approx(np.mean(monitor_returns), rel=1e-5)
+    np.testing.assert_allclose(model.last_iteration.r_tilde, model.last_iteration.returns.mean(axis=1), rtol=1e-12)
     assert np.mean(monitor_returns) < -100  # raw Pendulum returns, not normalised ones
 
 
@@ -178,14 +178,15 @@ def test_alive_bonus_offset_scores_return_plus_offset_per_step(algo, tmp_path):
     """The fitness is ``return + offset * length`` (sb3-contrib ARS's ``alive_bonus_offset``); logged returns stay raw."""
     seen = []
     model = make(algo, "CartPole-v1", alive_bonus_offset=-0.75)
-    original = model._reward_estimate
+    original = model.reward_model.estimate
 
-    def spy(fitness):
-        seen.append(fitness.copy())
-        return original(fitness)
+    def spy(scored):
+        seen.append(scored.fitness.copy())
+        return original(scored)
 
-    model._reward_estimate = spy
+    model.reward_model.estimate = spy  # what the reward model is given (a ScoredCandidates)
     model.learn(1, log_interval=None)
+    del model.reward_model.estimate
     returns = model.last_iteration.returns
     # CartPole pays 1 per step, so the raw return is the length and the fitness 0.25 per step.
     np.testing.assert_array_equal(seen[0], returns - 0.75 * returns)

@@ -15,6 +15,7 @@ import os
 import re
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,9 @@ import yaml
 from stable_baselines3.common.env_util import make_vec_env
 from torch import nn
 
+from sb3_vbppe.common.step_control import ClipUpStep, CumulativeStepSize
+from sb3_vbppe.experimental import ExperimentalGaussianProcess
+from sb3_vbppe.vbppe import GaussianProcess, PooledNoise, Replicates, SampleMean
 from sb3_vbppe.zoo import ZOO_ALGOS, hyperparams_file, load_entry, packaged_config_algo, register
 from sb3_vbppe.zoo.callbacks import IterationTrialEvalCallback
 from sb3_vbppe.zoo.samplers import (
@@ -31,7 +35,9 @@ from sb3_vbppe.zoo.samplers import (
     MAX_EVAL_EPISODES,
     NET_ARCHS,
     POPULATION_SIZE_RANGE,
+    REWARD_MODEL_NAMES,
     SAMPLERS,
+    STEP_CONTROL_NAMES,
     VBPPE_MIN_EVAL_EPISODES,
 )
 
@@ -200,20 +206,26 @@ def test_samplers_give_valid_constructor_kwargs(algo, n_envs):
         model = ZOO_ALGOS[algo](env=env, **kwargs)
         assert model.policy_kwargs["activation_fn"] is ACTIVATION_FN
         study.tell(trial, 0.0)
-    common = {"population_size", "kl_bound", "ess_fraction", "init_std", "net_arch", "normalize_observations"}
-    common |= {"mirrored_sampling"}
+    base = {"population_size", "kl_bound", "ess_fraction", "init_std", "net_arch", "normalize_observations"}
+    base |= {"mirrored_sampling", "step_control"}
     for trial in study.trials:
+        step = trial.params["step_control"]
+        assert step in STEP_CONTROL_NAMES
+        common = base | {"csa": {"csa_damping"}, "clipup": {"clipup_max_speed"}}.get(step, set())
         if algo == "ephe_rw":
             assert set(trial.params) == common | {"n_eval_episodes", "min_std"}
         elif trial.params["reward_model"] == "replicates":
             assert set(trial.params) == common | {"reward_model", "n_eval_episodes"}
         else:
-            regression = {"reward_model", "regression_eval_episodes", "reward_history", "regression_kernel"}
-            if trial.params["regression_kernel"] == "independent":
-                regression |= {"noise_scale", "noise_pool"}
-                if trial.params["regression_eval_episodes"] == 1:
-                    regression |= {"noise_probes"}
-            assert set(trial.params) == common | regression
+            assert trial.params["reward_model"] in REWARD_MODEL_NAMES
+            any_k = {"reward_model", "any_eval_episodes"}
+            if trial.params["reward_model"] == "gaussian_process":
+                any_k |= {"reward_history"}
+            if trial.params["reward_model"] == "pooled_noise":
+                any_k |= {"noise_scale", "noise_pool"}
+                if trial.params["any_eval_episodes"] == 1:
+                    any_k |= {"noise_probes"}
+            assert set(trial.params) == common | any_k
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -241,6 +253,10 @@ def test_samplers_corners_construct(algo):
             "net_arch": net_arch,
             "normalize_observations": bool(end),
             "mirrored_sampling": bool(end),
+            # the step controls at both ends of their ranges: CSA's damping at the low corner, ClipUp's speed at the high
+            "step_control": "clipup" if end else "csa",
+            "csa_damping": samplers.CSA_DAMPING_RANGE[0],
+            "clipup_max_speed": samplers.CLIPUP_MAX_SPEED_RANGE[1],
         }
         if algo == "ephe_rw":
             params["min_std"] = samplers.MIN_STD_RANGE[end]
@@ -250,18 +266,22 @@ def test_samplers_corners_construct(algo):
         assert kwargs["mirrored_sampling"] is bool(end) and (kwargs["population_size"] % 2 == 0 or not end)
         assert kwargs["policy_kwargs"]["net_arch"] == NET_ARCHS[net_arch]
         assert kwargs["policy"] == ("LinearPolicy" if net_arch == "linear" else "MlpPolicy")
+        expected_step = ClipUpStep(max_speed=10.0) if end else CumulativeStepSize(damping_factor=0.5)
+        assert kwargs["step_control"] == expected_step
+        assert not {"csa_damping", "clipup_max_speed"} & set(kwargs)
         model = ZOO_ALGOS[algo](env=env, **kwargs)
-        assert (model.policy.obs_normalizer is not None) == bool(end)
+        assert (model.policy.obs_normalizer is not None) == bool(end) and model.step_control == expected_step
 
 
-def test_vbppe_sampler_regression_corners_construct():
-    """The regression's corners: one episode per candidate, no history or the longest, every kernel, mirrored."""
+def test_vbppe_sampler_reward_model_corners_construct():
+    """The other reward models' corners: one episode per candidate or the most, no history or the longest, mirrored."""
     from sb3_vbppe.zoo import samplers
 
     env = make_vec_env("Pendulum-v1", n_envs=2)
-    for end, kernel in [(0, "rbf"), (1, "linear"), (1, "independent"), (0, "independent"), (0, "none")]:
+    assert REWARD_MODEL_NAMES == ("replicates", "sample_mean", "pooled_noise", "gaussian_process")
+    for end, name in [(end, name) for name in REWARD_MODEL_NAMES[1:] for end in (0, 1)]:
         params = {
-            "reward_model": "regression",
+            "reward_model": name,
             "population_size": samplers.POPULATION_SIZE_RANGE[end] + 1,
             "kl_bound": samplers.KL_BOUND_RANGE[end],
             "ess_fraction": samplers.ESS_FRACTION_RANGE[end],
@@ -269,19 +289,51 @@ def test_vbppe_sampler_regression_corners_construct():
             "net_arch": "small",
             "normalize_observations": False,
             "mirrored_sampling": True,
-            "regression_eval_episodes": 1 if end == 0 else MAX_EVAL_EPISODES,
-            "reward_history": samplers.REWARD_HISTORY_RANGE[end],
-            "regression_kernel": kernel,
+            "any_eval_episodes": 1 if end == 0 else MAX_EVAL_EPISODES,
+            "step_control": "none",
         }
-        noise = {}
-        if kernel == "independent":
-            noise = dict(noise_scale=samplers.NOISE_SCALE_RANGE[end], noise_pool=samplers.NOISE_POOL_RANGE[end])
+        expected = SampleMean()
+        if name == "gaussian_process":
+            params["reward_history"] = samplers.REWARD_HISTORY_RANGE[end]
+            expected = GaussianProcess(history=params["reward_history"])
+        if name == "pooled_noise":
+            params |= dict(noise_scale=samplers.NOISE_SCALE_RANGE[end], noise_pool=samplers.NOISE_POOL_RANGE[end])
             if end == 0:  # K = 1: the most probes
-                noise["noise_probes"] = max(samplers.NOISE_PROBES)
-        kwargs = SAMPLERS["vbppe"](optuna.trial.FixedTrial(params | noise), 1, 16, {})
-        assert kwargs["reward_model_kwargs"] == {"kernel": kernel, **noise} and kwargs["population_size"] % 2 == 0
+                params["noise_probes"] = max(samplers.NOISE_PROBES)
+            expected = PooledNoise(
+                probes=params.get("noise_probes", 0), pool=params["noise_pool"], scale=params["noise_scale"]
+            )
+        kwargs = SAMPLERS["vbppe"](optuna.trial.FixedTrial(params), 1, 16, {})
+        assert kwargs["reward_model"] == expected and kwargs["population_size"] % 2 == 0
+        assert not {"reward_history", "noise_scale", "noise_pool", "noise_probes", "any_eval_episodes"} & set(kwargs)
         model = ZOO_ALGOS["vbppe"](env=env, **kwargs)
-        assert model.reward_model == "regression" and model.n_eval_episodes == params["regression_eval_episodes"]
+        assert model.reward_model == expected and model.n_eval_episodes == params["any_eval_episodes"]
+
+
+def test_a_trial_stored_by_020_converts_to_its_reward_model():
+    """0.2.0's trial parameters (``regression_kernel``, ``regression_eval_episodes``) give the same model, unwarned."""
+    from sb3_vbppe.zoo import samplers
+
+    common = dict(population_size=16, kl_bound=0.5, ess_fraction=0.5, init_std=1.0, net_arch="small")
+    common |= dict(normalize_observations=False, mirrored_sampling=False)  # 0.2.0 had no step_control: none
+    noise = dict(noise_probes=4, noise_pool=10, noise_scale=0.03)
+    stored = [
+        (dict(reward_model="replicates", n_eval_episodes=8), Replicates(), 8),
+        (dict(regression_kernel="rbf", reward_history=2), GaussianProcess(history=2), 1),
+        (dict(regression_kernel="linear", reward_history=0), ExperimentalGaussianProcess(history=0, kernel="linear"), 1),
+        (dict(regression_kernel="none", reward_history=3), SampleMean(), 1),
+        (dict(regression_kernel="independent", reward_history=1, **noise), PooledNoise(probes=4, pool=10, scale=0.03), 1),
+        (dict(regression_kernel="independent", reward_history=1, regression_eval_episodes=2), PooledNoise(), 2),
+    ]
+    for raw, expected, n_eval_episodes in stored:
+        if "regression_kernel" in raw:
+            raw = dict(reward_model="regression", regression_eval_episodes=1) | raw
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", DeprecationWarning)
+            kwargs = samplers.convert_params(common | raw)
+        assert type(kwargs["reward_model"]) is type(expected) and kwargs["reward_model"] == expected
+        assert kwargs["n_eval_episodes"] == n_eval_episodes
+        assert not {"regression_kernel", "regression_eval_episodes", "reward_history", *noise} & set(kwargs)
 
 
 class AlwaysPrune(optuna.pruners.BasePruner):

@@ -21,6 +21,8 @@ of the partial iteration.
 
 from __future__ import annotations
 
+import copy
+import inspect
 import io
 import math
 import pathlib
@@ -205,7 +207,8 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
         self.alive_bonus_offset = alive_bonus_offset
         self.mirrored_sampling = mirrored_sampling
         self.common_random_numbers = common_random_numbers
-        self.step_control = parse_step_control(step_control) if isinstance(step_control, str) else step_control
+        # A copy of the configuration: one object given to two models must not share (and corrupt) their state.
+        self.step_control = parse_step_control(step_control) if isinstance(step_control, str) else copy.deepcopy(step_control)
         self._validate_hyperparameters()
         if reuse_iterations and normalize_observations:
             warnings.warn(
@@ -375,6 +378,11 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
                 raise TypeError(
                     f"evaluator must be an sb3_vbppe.rollout.Evaluator (e.g. RayEvaluator) or None, "
                     f"got {type(evaluator).__name__}"
+                )
+            if list(inspect.signature(evaluator.evaluate).parameters)[:1] == ["algo"]:
+                raise TypeError(
+                    f"{type(evaluator).__name__}.evaluate has the 0.2.0 signature (algo, candidates, n_episodes, "
+                    "callback, env_seed), removed in 0.3.0: evaluators take (request, sink), see sb3_vbppe.rollout.evaluator"
                 )
             evaluator.check_spaces(self.observation_space, self.action_space)
         self.evaluator = evaluator

@@ -148,6 +148,8 @@ class StepControl(ABC):
 
     #: ``D``, once bound
     n_params: int | None = None
+    #: the state (built by :meth:`bind`)
+    state: VectorState | None = None
 
     def bind(self, n_params: int, population_size: int, min_df: float) -> None:
         """
@@ -184,6 +186,7 @@ class StepControl(ABC):
         state = dict(self.__dict__)
         for name in self.state_modules():
             state.pop(name, None)
+        state.pop("n_params", None)
         return state
 
 

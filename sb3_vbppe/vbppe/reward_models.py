@@ -89,6 +89,9 @@ class PooledNoise(RewardModel):
     :param scale: > 0, the factor on the noise in ``v_tilde`` (default 1: the honest noise)
     """
 
+    #: the pooled noise sums of the last ``pool`` iterations (``pool > 1``; built by :meth:`bind`)
+    noise_buffer: NoiseHistory | None = None
+
     def __init__(self, probes: int = 0, pool: int = 1, scale: float = 1.0) -> None:
         self.probes = check_int("probes", probes, low=0)
         if self.probes == 1:
@@ -202,6 +205,8 @@ class GaussianProcess(RewardModel):
 
     _kernel: Kernel = "rbf"
     _iteration_offsets: bool = False
+    #: the last ``history`` iterations' candidates and mean fitness (``history > 0``; built by :meth:`bind`)
+    reward_buffer: RewardHistory | None = None
 
     def __init__(self, history: int = DEFAULT_HISTORY) -> None:
         self.history = check_int("history", history, low=0)
@@ -355,7 +360,10 @@ def parse_reward_model(text: str) -> RewardModel:
             f"reward_model={text!r} is neither a reward model's spelling (one of {sorted(allowed)} called with literal "
             f"keyword arguments, e.g. 'PooledNoise(probes=4)') nor a 0.2.0 name {REWARD_MODELS_020}"
         ) from error
-    model: RewardModel = allowed[call.func.id](**kwargs)
+    try:
+        model: RewardModel = allowed[call.func.id](**kwargs)
+    except TypeError as error:  # an argument the class does not take
+        raise ValueError(f"reward_model={text!r}: {error}") from error
     return model
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import warnings
@@ -58,7 +59,8 @@ def reward_model_argument(
                 f"{sorted(deprecated)} are the 0.2.0 spelling of the reward model's options; with "
                 f"reward_model={reward_model!r} give them to the reward model's constructor"
             )
-        return reward_model
+        # A copy of the configuration: one object given to two models must not share (and corrupt) their state.
+        return copy.deepcopy(reward_model)
     if reward_model is None and not deprecated:
         return Replicates()
     if isinstance(reward_model, str) and reward_model not in REWARD_MODELS_020 and not deprecated:

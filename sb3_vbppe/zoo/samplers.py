@@ -35,6 +35,7 @@ from torch import nn
 
 from sb3_vbppe.common.normal_gamma import NormalGammaPrior, check_episodes_for_prior
 from sb3_vbppe.common.reward_model import RewardModel, SampleMean
+from sb3_vbppe.common.step_control import ClipUpStep, CumulativeStepSize, StepControl
 from sb3_vbppe.vbppe.reward_models import DEFAULT_HISTORY, GaussianProcess, PooledNoise, Replicates, from_020_spelling
 
 if TYPE_CHECKING:
@@ -102,6 +103,12 @@ REWARD_HISTORY_RANGE = (0, 8)
 NOISE_SCALE_RANGE = (0.01, 1.0)
 NOISE_POOL_RANGE = (1, 10)
 NOISE_PROBES = (2, 4, 8)
+#: The step control after the update (``step_control``, :mod:`sb3_vbppe.common.step_control`): none (the paper),
+#: cumulative step-size adaptation with its damping factor (``csa_damping``, log-uniform around Hansen's 1), or ClipUp
+#: with its largest step (``clipup_max_speed``, log-uniform, in parameter units).
+STEP_CONTROL_NAMES = ("none", "csa", "clipup")
+CSA_DAMPING_RANGE = (0.5, 8.0)
+CLIPUP_MAX_SPEED_RANGE = (0.01, 10.0)
 #: ``common_random_numbers`` is not searched: in process it needs ``n_envs = J * K``, which the zoo's ``n_envs`` fixes
 #: before the trial samples ``J`` and ``K``; set it in the hyperparameter file where it applies.
 #: The activation of the hidden layers, not searched: tanh, as in the paper and the shipped entries.
@@ -124,6 +131,8 @@ def convert_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
             params["n_eval_episodes"] = params.pop(key)
     if "reward_model" in params:
         params["reward_model"] = _reward_model(params)
+    if "step_control" in params:
+        params["step_control"] = _step_control(params)
     if params.get("mirrored_sampling") and params["population_size"] % 2:
         params["population_size"] += 1
     # The sampled network decides the policy too (it overrides the hyperparameter file's `policy`).
@@ -142,14 +151,39 @@ def _sample_common(trial: optuna.Trial, n_envs: int, min_episodes: int) -> dict[
     }
     if min_episodes < MAX_EVAL_EPISODES:
         params["n_eval_episodes"] = trial.suggest_int("n_eval_episodes", min_episodes, MAX_EVAL_EPISODES, log=True)
-    return params | {
-        "kl_bound": trial.suggest_float("kl_bound", *KL_BOUND_RANGE, log=True),
-        "ess_fraction": trial.suggest_float("ess_fraction", *ESS_FRACTION_RANGE),
-        "init_std": trial.suggest_float("init_std", *INIT_STD_RANGE, log=True),
-        "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCHS)),
-        "normalize_observations": trial.suggest_categorical("normalize_observations", list(NORMALIZE_OBSERVATIONS)),
-        "mirrored_sampling": trial.suggest_categorical("mirrored_sampling", list(MIRRORED_SAMPLING)),
-    }
+    return (
+        params
+        | {
+            "kl_bound": trial.suggest_float("kl_bound", *KL_BOUND_RANGE, log=True),
+            "ess_fraction": trial.suggest_float("ess_fraction", *ESS_FRACTION_RANGE),
+            "init_std": trial.suggest_float("init_std", *INIT_STD_RANGE, log=True),
+            "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCHS)),
+            "normalize_observations": trial.suggest_categorical("normalize_observations", list(NORMALIZE_OBSERVATIONS)),
+            "mirrored_sampling": trial.suggest_categorical("mirrored_sampling", list(MIRRORED_SAMPLING)),
+        }
+        | _sample_step_control(trial)
+    )
+
+
+def _sample_step_control(trial: optuna.Trial) -> dict[str, Any]:
+    """The step control's raw parameters (:data:`STEP_CONTROL_NAMES` and its option)."""
+    name = trial.suggest_categorical("step_control", list(STEP_CONTROL_NAMES))
+    params: dict[str, Any] = {"step_control": name}
+    if name == "csa":
+        params["csa_damping"] = trial.suggest_float("csa_damping", *CSA_DAMPING_RANGE, log=True)
+    if name == "clipup":
+        params["clipup_max_speed"] = trial.suggest_float("clipup_max_speed", *CLIPUP_MAX_SPEED_RANGE, log=True)
+    return params
+
+
+def _step_control(params: dict[str, Any]) -> StepControl | None:
+    """The step control of a trial's raw parameters (its option popped from ``params``)."""
+    name = params.pop("step_control")
+    if name == "csa":
+        return CumulativeStepSize(damping_factor=params.pop("csa_damping", 1.0))
+    if name == "clipup":
+        return ClipUpStep(max_speed=params.pop("clipup_max_speed"))
+    return None
 
 
 def sample_vbppe_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
@@ -161,8 +195,9 @@ def sample_vbppe_params(trial: optuna.Trial, n_actions: int, n_envs: int, additi
     :param n_envs: number of training envs of the trial; the space keeps ``population_size * n_eval_episodes >= n_envs``
     :param additional_args: the zoo's extra information (unused)
     :return: ``population_size``, ``n_eval_episodes``, ``kl_bound``, ``ess_fraction``, ``init_std``,
-        ``normalize_observations``, ``mirrored_sampling``, ``reward_model`` (an object of
-        :mod:`sb3_vbppe.vbppe.reward_models`, with its options), ``policy_kwargs``
+        ``normalize_observations``, ``mirrored_sampling``, ``step_control`` (``None`` or an object of
+        :mod:`sb3_vbppe.common.step_control`), ``reward_model`` (an object of :mod:`sb3_vbppe.vbppe.reward_models`,
+        with its options), ``policy_kwargs``
     """
     reward_model = trial.suggest_categorical("reward_model", list(REWARD_MODEL_NAMES))
     if reward_model == "replicates":
