@@ -15,10 +15,17 @@ MuJoCo locomotion: VBPPE and EPHE-RW against sb3-contrib's ARS at equal env-step
 * VBPPE variants (:data:`VARIANTS`, issue 23): the packaged entry of each task with fewer episodes per candidate and
   the reward model's options, e.g. ``--algos vbppe_k1``; ``results/mujoco_issue23.md`` is their study.
   ``--first-seed 100 --budget 1000000`` runs tuning seeds on a shorter budget (keep them in their own ``--output``).
+* sep-CMA-ES (``--algos sepcma``, issue 33; :class:`SepCMA`), an UNTUNED anchor: pycma's ``CMAEvolutionStrategy``
+  with ``CMA_diagonal=True`` (Ros & Hansen 2008) on ARS's policy, ``clip(W x, low, high)`` without a bias, and what
+  ARS gets from its zoo entry: observation normalisation where the entry has it (ARS-style, frozen during an
+  iteration, :mod:`sb3_vbppe.common.obs_norm`) and its ``alive_bonus_offset`` in the fitness. :data:`SEPCMA` holds
+  its settings; every env step of every candidate episode counts towards the budget. Results of issue 33:
+  ``--output benchmarks/results/mujoco_issue33``, reported beside issue 23's runs with ``--compare
+  benchmarks/results/mujoco_issue23``.
 * Every ``budget / EVAL_POINTS`` steps (at the first iteration end after it) the current policy is evaluated on
   ``EVAL_EPISODES`` fresh episodes (seeds disjoint from training) with deterministic actions: VBPPE and EPHE-RW with
   the ensemble u* and with the mean-parameter policy, ARS with its policy (under the training ``VecNormalize``
-  statistics, frozen).
+  statistics, frozen), sep-CMA-ES with its distribution's mean (under its observation statistics).
 
 ``--ray-workers N`` runs VBPPE's and EPHE-RW's episodes on a :class:`~sb3_vbppe.distributed.RayEvaluator` of ``N``
 workers (the entry's ``n_envs`` shared between them, 4 chunks per worker), on a local Ray instance started by each run,
@@ -29,12 +36,15 @@ VecEnv is seeded once per iteration: the same algorithm, another random stream, 
 ``--output`` folder if they are to be compared bit for bit.
 
 Each (algorithm, task, seed) writes ``runs/<algo>_<task>_seed<s>.csv`` when it finishes; a rerun skips what exists.
-Runs are interleaved (seed 0 of every algorithm and task first) so that an interrupted sweep has balanced seeds.
+Runs are interleaved (seed 0 of every algorithm and task first) so that an interrupted sweep has balanced seeds, or,
+with ``--order tasks``, task by task in the order of ``--tasks``.
 
     pip install -e ".[benchmarks,mujoco,zoo]" rliable
     python -m benchmarks.mujoco --workers 2              # all runs, then the report
     python -m benchmarks.mujoco --report-only           # table and figures from the runs there
     python -m benchmarks.mujoco --smoke                 # a few thousand steps of everything (CI)
+    python -m benchmarks.mujoco --workers 1 --algos sepcma --output benchmarks/results/mujoco_issue33 \
+        --compare benchmarks/results/mujoco_issue23   # sep-CMA-ES (pip install cma), reported beside issue 23's runs
     RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 python -m benchmarks.mujoco --workers 1 --ray-workers 2 --output ray_runs
 """
 
@@ -48,8 +58,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch as th
+from stable_baselines3.common.type_aliases import PyTorchObs
 
 from benchmarks._runs import run_all, write_rows
+from sb3_vbppe.common.policies import LinearPolicy
 
 RESULTS = Path(__file__).resolve().parent / "results" / "mujoco"
 #: task -> env-step budget of every algorithm
@@ -62,44 +75,52 @@ TASKS: dict[str, int] = {
 }
 
 
-def _unsmoothed(episodes: int, kernel: str, **extra: Any) -> tuple[str, dict[str, Any]]:
+def _unsmoothed(episodes: int, reward_model: str, **extra: Any) -> tuple[str, dict[str, Any]]:
     """
-    VBPPE scoring each candidate by its own mean over ``episodes`` (``kernel``: with or without ``v_tilde``), CRN;
-    ``extra``: further overrides of the entry.
+    VBPPE scoring each candidate by its own mean over ``episodes`` (``reward_model``: ``"SampleMean()"`` without
+    ``v_tilde``, ``"PooledNoise(...)"`` with it), common random numbers; ``extra``: further overrides of the entry.
     """
-    options = dict(reward_model="regression", reward_history=0, reward_model_kwargs=dict(kernel=kernel))
-    return "vbppe", dict(n_eval_episodes=episodes, common_random_numbers=True, **options, **extra)
+    return "vbppe", dict(n_eval_episodes=episodes, common_random_numbers=True, reward_model=reward_model, **extra)
 
 
 #: VBPPE settings beyond the packaged entries (issue 23): name -> (algorithm, overrides of its entry on every task).
 #: ``vbppe_k1`` / ``vbppe_k2``: one / two episodes per candidate, each candidate's own mean return with ``v_tilde = 0``
-#: (``kernel="none"``), common random numbers; ``vbppe_k2i``: two episodes per candidate, each candidate's own mean with
-#: the noise variance pooled over the population (``kernel="independent"``), common random numbers
+#: (``SampleMean()``; 0.2.0: ``kernel="none"``), common random numbers; ``vbppe_k2i``: two episodes per candidate, each
+#: candidate's own mean with the noise variance pooled over the population (``PooledNoise()``; 0.2.0:
+#: ``kernel="independent"``), common random numbers
 #: (``results/reward_model.md`` measures all three on Pendulum). ``vbppe_k1s`` / ``vbppe_k2s``: ``vbppe_k1`` /
 #: ``vbppe_k2`` with the larger step of that page's fourth round (``ess_fraction`` 0.2 / 0.3, so that the KL bound
 #: rather than the ESS bound sets it). ``vbppe_k1n``: Pendulum's closest setting to its 2e6-step aim
-#: (``results/reward_model.md``, fifth round): one episode, ``ess_fraction=0.3``, ``kl_bound=1`` and 3% of the noise
-#: variance of four probe episodes per iteration as ``v_tilde`` (the prototype
-#: :class:`benchmarks.noise_probes.NoiseProbeVBPPE`). ``vbppe_k2_small`` / ``vbppe_k2i_small``: ``vbppe_k2`` /
-#: ``vbppe_k2i`` started as ARS's Hopper entry explores, ``init_std`` :data:`ARS_START_STD` (ARS's ``delta_std``) and
-#: the alive bonus cancelled (``alive_bonus_offset=-1``); ``vbppe_k2i_small_d2`` adds ``kl_bound=2`` (ARS's steps are
-#: about 2.4 of its perturbation's widths long, which ``c1 <= 2`` allows eq. 6's location: ``mujoco_issue23.md``).
+#: (``results/reward_model.md``): one episode, ``ess_fraction=0.3``, ``kl_bound=1`` and 3% of the noise variance of
+#: four probe episodes per iteration as ``v_tilde``, now the package's ``PooledNoise(probes=4, scale=0.03)`` (its
+#: recorded runs, ``results/mujoco_issue23_tuning``, were made with the research prototype ``benchmarks/noise_probes.py``
+#: at commit c65a234, retired in 0.3.0; pooled over one iteration as the prototype did). ``vbppe_k2_small`` /
+#: ``vbppe_k2i_small``: ``vbppe_k2`` / ``vbppe_k2i`` started as ARS's Hopper entry explores, ``init_std``
+#: :data:`ARS_START_STD` (ARS's ``delta_std``) and the alive bonus cancelled (``alive_bonus_offset=-1``);
+#: ``vbppe_k2i_small_d2`` adds ``kl_bound=2`` (ARS's steps are about 2.4 of its perturbation's widths long, which
+#: ``c1 <= 2`` allows eq. 6's location: ``mujoco_issue23.md``).
+#: ``vbppe_csa`` / ``vbppe_csa_d4`` / ``vbppe_clipup`` / ``ephe_rw_csa`` (issue 33): the packaged entry with a step
+#: control after the update (:mod:`sb3_vbppe.common.step_control`): cumulative step-size adaptation with Hansen's
+#: damping or four times it, or ClipUp with a largest step of 0.3 (about ARS's Hopper step, ``mujoco_issue23.md``).
 #: The zoo's ARS Hopper entry's ``delta_std``: the width of its perturbations of the linear policy.
 ARS_START_STD = 0.025
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
-    "vbppe_k1": _unsmoothed(1, "none"),
-    "vbppe_k2": _unsmoothed(2, "none"),
-    "vbppe_k2i": _unsmoothed(2, "independent"),
-    "vbppe_k1s": _unsmoothed(1, "none", ess_fraction=0.2),
-    "vbppe_k2s": _unsmoothed(2, "none", ess_fraction=0.3),
-    "vbppe_k1n": _unsmoothed(1, "none", ess_fraction=0.3, kl_bound=1.0, noise_probes=4, noise_scale=0.03),
-    "vbppe_k2_small": _unsmoothed(2, "none", init_std=ARS_START_STD, alive_bonus_offset=-1.0),
-    "vbppe_k2i_small": _unsmoothed(2, "independent", init_std=ARS_START_STD, alive_bonus_offset=-1.0),
-    "vbppe_k2i_small_d2": _unsmoothed(2, "independent", init_std=ARS_START_STD, alive_bonus_offset=-1.0, kl_bound=2.0),
+    "vbppe_k1": _unsmoothed(1, "SampleMean()"),
+    "vbppe_k2": _unsmoothed(2, "SampleMean()"),
+    "vbppe_k2i": _unsmoothed(2, "PooledNoise()"),
+    "vbppe_k1s": _unsmoothed(1, "SampleMean()", ess_fraction=0.2),
+    "vbppe_k2s": _unsmoothed(2, "SampleMean()", ess_fraction=0.3),
+    "vbppe_k1n": _unsmoothed(1, "PooledNoise(probes=4, scale=0.03)", ess_fraction=0.3, kl_bound=1.0),
+    "vbppe_k2_small": _unsmoothed(2, "SampleMean()", init_std=ARS_START_STD, alive_bonus_offset=-1.0),
+    "vbppe_k2i_small": _unsmoothed(2, "PooledNoise()", init_std=ARS_START_STD, alive_bonus_offset=-1.0),
+    "vbppe_k2i_small_d2": _unsmoothed(2, "PooledNoise()", init_std=ARS_START_STD, alive_bonus_offset=-1.0, kl_bound=2.0),
+    # Issue 33: the packaged entries with a step control after eq. (6) (sb3_vbppe.common.step_control).
+    "vbppe_csa": ("vbppe", dict(step_control="CumulativeStepSize()")),
+    "vbppe_csa_d4": ("vbppe", dict(step_control="CumulativeStepSize(damping_factor=4.0)")),
+    "vbppe_clipup": ("vbppe", dict(step_control="ClipUpStep(max_speed=0.3)")),
+    "ephe_rw_csa": ("ephe_rw", dict(step_control="CumulativeStepSize()")),
 }
-#: Variants trained by the research prototype of ``benchmarks/noise_probes.py`` (its ``probe_env`` is the task).
-PROTOTYPE_VARIANTS = ("vbppe_k1n",)
-ALGOS = ("vbppe", "ephe_rw", "ars", *VARIANTS)
+ALGOS = ("vbppe", "ephe_rw", "ars", "sepcma", *VARIANTS)
 SEEDS = 5
 EVAL_EPISODES = 10
 EVAL_POINTS = 20
@@ -121,6 +142,16 @@ ZOO_ARS_REPORTED["Walker2d-v5"] = 2958.4
 REFERENCE_SCORES = {**ZOO_ARS_REPORTED, "InvertedDoublePendulum-v5": 10_000.0}
 #: ARS settings where the zoo has none (InvertedDoublePendulum): the zoo's Hopper entry.
 ARS_FALLBACK = "Hopper-v4"
+#: sep-CMA-ES (issue 33, :class:`SepCMA`): an UNTUNED anchor, set once and never searched. pycma (the reference
+#: implementation of CMA-ES) with ``CMA_diagonal=True``: sep-CMA-ES (Ros & Hansen 2008), a diagonal covariance with
+#: its faster learning rates. ``popsize`` candidates per iteration, each scored by ``episodes`` episode(s), search
+#: started at ``x0 = 0`` (ARS's start) with step size ``sigma0``; every other option is pycma's default (but its
+#: termination criteria are not used: a run ends at its budget; pycma writes no files and prints nothing).
+#: ``n_envs``: the in-process VecEnv the candidates' episodes run on, one after another on one env: with one env per
+#: candidate, the envs whose episode has ended keep stepping (idle) until the iteration's longest one ends, 3.5 times
+#: the counted steps on Hopper-v5 at the start (2026-12-22, 3e4 steps, 1,470 counted steps/s against 2,650 with one
+#: env); with one env every step the VecEnv takes is a counted step of a candidate's episode.
+SEPCMA: dict[str, Any] = dict(popsize=16, episodes=1, sigma0=0.1, n_envs=1)
 COLUMNS = ["timesteps", "eval_return", "eval_std", "eval_mean_policy", "wall_seconds"]
 
 
@@ -133,8 +164,11 @@ def zoo_entry(algo: str, task: str) -> dict[str, Any]:
         base, overrides = VARIANTS[algo]
         entry = {**zoo_entry(base, task), **overrides}
         if entry.get("common_random_numbers"):  # in process: one env per episode of an iteration, probes included
-            probes = int((entry.get("reward_model_kwargs") or {}).get("noise_probes", 0))
-            entry["n_envs"] = int(entry["population_size"]) * int(entry["n_eval_episodes"]) + probes
+            from sb3_vbppe.vbppe.vbppe import reward_model_argument
+
+            extra = reward_model_argument(entry.get("reward_model"), {}).extra_episodes()
+            episodes = int(entry["n_eval_episodes"])
+            entry["n_envs"] = int(entry["population_size"]) * episodes + (0 if extra is None else len(extra.rows) * episodes)
         return entry
     if algo != "ars":
         from sb3_vbppe.zoo import load_entry
@@ -198,11 +232,138 @@ def build(
             init_kwargs=None if ray_address is not None else local,
         )
     base = VARIANTS[algo][0] if algo in VARIANTS else algo
-    if algo in PROTOTYPE_VARIANTS:
-        from benchmarks.noise_probes import NoiseProbeVBPPE
-
-        return NoiseProbeVBPPE(policy, env, seed=seed, probe_env=task, **params), env
     return {"vbppe": VBPPE, "ephe_rw": EPHERW}[base](policy, env, seed=seed, **params), env
+
+
+class ClippedLinearPolicy(LinearPolicy):
+    """
+    ARS's linear policy (sb3-contrib's ``LinearPolicy``: ``clip(W x, low, high)``, no bias, no tanh) on the package's
+    flat-parameter forward, for :class:`SepCMA`: the package's :class:`~sb3_vbppe.common.policies.LinearPolicy` with
+    its output left unsquashed and clipped to the bounds, acting with its mean parameters (no ensemble), its inputs
+    normalised by its :class:`~sb3_vbppe.common.obs_norm.ObservationNormalizer` when it has one. ``theta`` is ``W``
+    (``(action_dim, obs_dim)`` row-major, as ARS's ``load_from_vector`` reads it) then the bias, which
+    :meth:`SepCMA.thetas` keeps at 0. ``Box`` actions only.
+    """
+
+    def __init__(self, observation_space: Any, action_space: Any, **kwargs: Any) -> None:
+        super().__init__(observation_space, action_space, ensemble_size=0, **kwargs)
+        if self._box_shape is None:
+            raise ValueError(f"ClippedLinearPolicy needs Box actions, got {action_space}")
+        self._squash_output = False  # the rollouts' BatchedNetwork and SB3's predict then clip instead of squashing
+
+    def to_env_actions(self, outputs: th.Tensor | np.ndarray) -> np.ndarray:
+        """The outputs ``W x + b``, clipped to the action bounds (as SB3's ``predict`` clips ARS's)."""
+        if isinstance(outputs, th.Tensor):
+            outputs = outputs.cpu().numpy()
+        assert self._box_shape is not None
+        space = self.action_space
+        actions = np.clip(outputs.reshape(self._box_shape), space.low, space.high)  # type: ignore[attr-defined]
+        return actions.astype(self._action_dtype, copy=False)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        """``W x + b`` with the mean parameters (SB3's ``predict`` clips it to the bounds)."""
+        del deterministic
+        features = self.extract_features(observation, self.features_extractor).float()
+        if self.obs_normalizer is not None:
+            features = self.obs_normalizer.normalize_tensor(features)
+        return self.forward_batched(self.mean_params.unsqueeze(0), features.unsqueeze(0))[0]
+
+
+class _Uncounted:
+    """The rollout engine's sink for :class:`SepCMA`, which counts its steps from the episodes' lengths instead."""
+
+    def on_steps(self, n_steps: int, local_vars: dict[str, Any]) -> bool:
+        return True
+
+    def on_episodes(self, infos: list[dict[str, Any]], dones: np.ndarray) -> None:
+        pass
+
+
+class SepCMA:
+    """
+    sep-CMA-ES (:data:`SEPCMA`) on ``task``, driven by pycma's ask/tell, minimising the negative fitness: each
+    iteration's ``popsize`` candidates (the weights ``W`` of :class:`ClippedLinearPolicy`) run ``episodes`` episode(s)
+    each through the rollout engine VBPPE uses in process (:func:`~sb3_vbppe.rollout.run_vec_env`, one batched forward
+    per step, the VecEnv seeded once per iteration from the run's generator). The fitness is the mean raw return plus
+    the ARS entry's ``alive_bonus_offset`` per step; the policy's observation statistics (where ARS's entry normalises)
+    are frozen during an iteration and updated from all its candidates' observations after it; ``num_timesteps`` adds
+    every step of every candidate episode. It acts (``predict``, for :func:`evaluate`) with the distribution's mean.
+    Deterministic for a seed: pycma samples from its own generator (option ``randn``), not numpy's global one.
+
+    :param task: the gymnasium id
+    :param seed: the run's seed (env seeds and pycma's samples)
+    :param settings: :data:`SEPCMA`'s keys
+    """
+
+    def __init__(self, task: str, seed: int, settings: dict[str, Any] | None = None) -> None:
+        import cma
+        from stable_baselines3.common.env_util import make_vec_env
+
+        self.settings = {**SEPCMA, **(settings or {})}
+        ars = zoo_entry("ars", task)
+        self.alive_bonus_offset = float(ars.get("alive_bonus_offset", 0.0))
+        normalize = eval(ars["normalize"], {"dict": dict}) if ars.get("normalize") else {}
+        self.env = make_vec_env(task, n_envs=int(self.settings["n_envs"]), seed=seed)
+        self.policy = ClippedLinearPolicy(
+            self.env.observation_space,
+            self.env.action_space,
+            normalize_observations=bool(normalize.get("norm_obs", True)) if normalize else False,
+        )
+        (n_in, n_out), *_ = self.policy.layer_sizes
+        self.n_weights = n_in * n_out
+        env_stream, sample_stream = np.random.SeedSequence(seed).spawn(2)
+        self.rng = np.random.default_rng(env_stream)
+        sampler = np.random.default_rng(sample_stream)
+        options = {
+            "popsize": int(self.settings["popsize"]),
+            "CMA_diagonal": True,
+            "randn": lambda *shape: sampler.standard_normal(shape),
+            "seed": np.nan,  # pycma's numpy-global seeding is off: it samples from `randn`
+            "verbose": -9,
+            "verb_log": 0,
+            "verb_disp": 0,
+        }
+        self.es = cma.CMAEvolutionStrategy(np.zeros(self.n_weights), float(self.settings["sigma0"]), options)
+        self.num_timesteps = 0
+        #: pycma's first termination report (``es.stop()``) and the steps at which it came, if any; the run goes on
+        self.stopped: tuple[dict[str, Any], int] | None = None
+        self._act_with(self.es.mean)
+
+    def thetas(self, weights: np.ndarray) -> np.ndarray:
+        """The policy's parameter vectors ``(n, D)`` (float32) for weight vectors ``(n, n_weights)``: the bias 0."""
+        weights = np.atleast_2d(np.asarray(weights, dtype=np.float32))
+        bias = np.zeros((weights.shape[0], self.policy.n_params - self.n_weights), dtype=np.float32)
+        return np.concatenate([weights, bias], axis=1)
+
+    def _act_with(self, weights: np.ndarray) -> None:
+        theta = th.as_tensor(self.thetas(weights)[0])
+        self.policy.set_acting_params(theta, th.zeros(0, self.policy.n_params))
+
+    def predict(self, observation: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        """The mean policy's (clipped) actions, as SB3's ``predict``."""
+        return self.policy.predict(observation, deterministic=deterministic)
+
+    def learn(self, total_timesteps: int, on_iteration_start: Any = None) -> SepCMA:
+        """Iterate until ``num_timesteps >= total_timesteps``, calling ``on_iteration_start()`` before each iteration."""
+        from sb3_vbppe.rollout import JOB_SEED_MODULUS, run_vec_env
+
+        episodes = int(self.settings["episodes"])
+        while self.num_timesteps < total_timesteps:
+            if on_iteration_start is not None:
+                on_iteration_start()
+            solutions = self.es.ask()
+            env_seed = int(self.rng.integers(JOB_SEED_MODULUS))
+            result = run_vec_env(self.policy, self.env, self.thetas(np.array(solutions)), episodes, env_seed, _Uncounted())
+            assert result is not None  # the sink never stops
+            self.num_timesteps += int(result.lengths.sum())
+            if self.policy.obs_normalizer is not None and result.obs_moments is not None:
+                self.policy.obs_normalizer.update(result.obs_moments)
+            fitness = (result.returns + self.alive_bonus_offset * result.lengths).mean(axis=1)
+            self.es.tell(solutions, (-fitness).tolist())
+            self._act_with(self.es.mean)
+            if self.stopped is None and self.es.stop():
+                self.stopped = (dict(self.es.stop()), self.num_timesteps)
+        return self
 
 
 def evaluate(
@@ -210,14 +371,15 @@ def evaluate(
 ) -> tuple[float, float]:
     """Mean and std of the returns of ``episodes`` deterministic episodes, each from its own seed."""
     import gymnasium as gym
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
     returns = []
     for episode in range(episodes):
-        env = DummyVecEnv([lambda: gym.make(task)])
+        env: VecEnv = DummyVecEnv([lambda: gym.make(task)])
         if isinstance(train_env, VecNormalize):
-            env = VecNormalize(env, training=False, norm_obs=train_env.norm_obs, norm_reward=False)
-            env.obs_rms = train_env.obs_rms.copy()
+            normalized = VecNormalize(env, training=False, norm_obs=train_env.norm_obs, norm_reward=False)
+            normalized.obs_rms = train_env.obs_rms.copy()
+            env = normalized
         env.seed(EVAL_SEED_OFFSET + 1000 * seed + episode)
         obs, done, total = env.reset(), False, 0.0
         while not done:
@@ -237,18 +399,22 @@ def evaluate(
 def run_one(job: tuple[str, str, int, int, int, int, Path, int, str | None]) -> str:
     """Train one (algorithm, task, seed) with evaluations; write its CSV."""
     algo, task, seed, budget, eval_every, episodes, out, ray_workers, ray_address = job
-    import torch as th
     from stable_baselines3.common.callbacks import BaseCallback
 
     th.set_num_threads(1)
-    model, env = build(algo, task, seed, ray_workers if algo != "ars" else 0, ray_address)
+    if algo == "sepcma":
+        model: Any = SepCMA(task, seed)
+        env = model.env
+    else:
+        model, env = build(algo, task, seed, ray_workers if algo != "ars" else 0, ray_address)
     rows: list[dict[str, Any]] = []
     start = time.time()
     next_eval = [0]
+    single_policy = algo in ("ars", "sepcma")  # no ensemble: the policy is the mean-parameter policy
 
     def record() -> None:
         u_star, spread = evaluate(model, task, seed, env, episodes=episodes)
-        mean_policy = evaluate(model, task, seed, env, True, episodes)[0] if algo != "ars" else ""
+        mean_policy = evaluate(model, task, seed, env, True, episodes)[0] if not single_policy else ""
         rows.append(
             dict(
                 timesteps=model.num_timesteps,
@@ -260,24 +426,36 @@ def run_one(job: tuple[str, str, int, int, int, int, Path, int, str | None]) -> 
         )
         next_eval[0] += eval_every
 
+    def due() -> None:
+        """Evaluates at the first iteration start after every ``eval_every`` steps."""
+        if model.num_timesteps >= next_eval[0]:
+            record()
+
     class Evaluate(BaseCallback):
-        """Evaluates at the first rollout start (iteration boundary) after every ``eval_every`` steps."""
+        """:func:`due` at every rollout start (iteration boundary)."""
 
         def _on_step(self) -> bool:
             return True
 
         def _on_rollout_start(self) -> None:
-            if self.model.num_timesteps >= next_eval[0]:
-                record()
+            due()
 
-    model.learn(budget, callback=Evaluate())
+    if algo == "sepcma":
+        model.learn(budget, due)  # the same marks: at the first iteration start after each
+    else:
+        model.learn(budget, callback=Evaluate())
     record()
-    if getattr(model, "evaluator", None) is not None:  # ARS has none
+    if getattr(model, "evaluator", None) is not None:  # ARS and sep-CMA-ES have none
         model.evaluator.close()  # the Ray actors; the local Ray instance stays for the process's next run
+    env.close()
     path = out / "runs" / f"{algo}_{task}_seed{seed}.csv"
     path.parent.mkdir(parents=True, exist_ok=True)
     write_rows(path, COLUMNS, rows)
-    return f"{algo} {task} seed {seed}: {time.time() - start:.0f} s, final {rows[-1]['eval_return']:.1f}"
+    summary = f"{algo} {task} seed {seed}: {time.time() - start:.0f} s, final {rows[-1]['eval_return']:.1f}"
+    if getattr(model, "stopped", None) is not None:  # pycma's termination report (the run went on to its budget)
+        criteria, steps = model.stopped
+        summary += f" (pycma stop {sorted(criteria)} at {steps} steps, ignored)"
+    return summary
 
 
 def random_scores(out: Path, episodes: int = 100) -> dict[str, float]:
@@ -349,8 +527,24 @@ def import_log(out: Path, log: Path) -> None:
     write_rows(out / RECORDED_FINALS, columns, rows)
 
 
-def load_runs(out: Path) -> dict[tuple[str, str], list[dict[str, np.ndarray]]]:
-    """Each (algorithm, task)'s runs, seeds in order: the curves in ``runs/``, else the folder's recorded finals."""
+def load_runs(
+    out: Path, compare: list[Path] | None = None, compare_algos: tuple[str, ...] = ("vbppe", "ephe_rw", "ars")
+) -> dict[tuple[str, str], list[dict[str, np.ndarray]]]:
+    """
+    Each (algorithm, task)'s runs, seeds in order: the curves in ``runs/``, else the folder's recorded finals; then,
+    for the (algorithm, task) pairs of ``compare_algos`` that ``out`` has no runs of, those of the ``compare``
+    folders (the first folder that has any), e.g. issue 23's ARS and VBPPE runs beside issue 33's sep-CMA-ES.
+    """
+    runs = _load_folder(out)
+    for folder in compare or []:
+        for key, seeds in _load_folder(folder).items():
+            if key[0] in compare_algos and key not in runs:
+                runs[key] = seeds
+    return {key: runs[key] for algo in ALGOS for task in TASKS if (key := (algo, task)) in runs}
+
+
+def _load_folder(out: Path) -> dict[tuple[str, str], list[dict[str, np.ndarray]]]:
+    """:func:`load_runs` of one folder."""
     recorded: dict[tuple[str, str, int], tuple[float, float]] = {}
     if (out / RECORDED_FINALS).exists():
         with open(out / RECORDED_FINALS) as file:
@@ -380,12 +574,21 @@ def load_runs(out: Path) -> dict[tuple[str, str], list[dict[str, np.ndarray]]]:
     return runs
 
 
-def report(out: Path, random_episodes: int = 100, reps: int = BOOTSTRAP_REPS) -> str:
-    """The results table (and the figures) of the runs in ``out``; ``reps`` bootstrap resamples per interval."""
+def report(
+    out: Path,
+    random_episodes: int = 100,
+    reps: int = BOOTSTRAP_REPS,
+    compare: list[Path] | None = None,
+    compare_algos: tuple[str, ...] = ("vbppe", "ephe_rw", "ars"),
+) -> str:
+    """
+    The results table (and the figures) of the runs in ``out`` (and those :func:`load_runs` takes from ``compare``);
+    ``reps`` bootstrap resamples per interval.
+    """
     from rliable import library as rly
     from rliable import metrics
 
-    runs = load_runs(out)
+    runs = load_runs(out, compare, compare_algos)
     if not runs:
         return "no runs yet"
     random = random_scores(out, random_episodes)
@@ -408,7 +611,7 @@ def report(out: Path, random_episodes: int = 100, reps: int = BOOTSTRAP_REPS) ->
             iqm, iqm_ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps)
             mean, mean_ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_mean(x)]), reps=reps)
             mean_policy = "-"
-            if algo != "ars" and not any(np.isnan(d["eval_mean_policy"][-1]) for d in seeds):
+            if algo not in ("ars", "sepcma") and not any(np.isnan(d["eval_mean_policy"][-1]) for d in seeds):
                 mean_policy = f"{np.mean([d['eval_mean_policy'][-1] for d in seeds]):.1f}"
             lines.append(
                 f"| {task} | {budget:.0e} | {algo} | {len(seeds)} | {iqm[algo][0]:.1f} [{iqm_ci[algo][0, 0]:.1f}, "
@@ -527,7 +730,7 @@ def figures(
     plt.close(fig)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seeds", type=int, default=SEEDS)
@@ -546,7 +749,22 @@ def main() -> None:
     parser.add_argument("--smoke", action="store_true", help="2,000 steps per run, 1 seed, 2 evaluations of 1 episode")
     parser.add_argument("--ray-workers", type=int, default=0, help="VBPPE/EPHE-RW episodes on this many Ray workers")
     parser.add_argument("--ray-address", default=None, help="the Ray cluster to use (default: a local instance)")
-    args = parser.parse_args()
+    parser.add_argument(
+        "--compare",
+        type=Path,
+        nargs="*",
+        default=[],
+        help="the report also shows these folders' runs of --compare-algos where the output folder has none",
+    )
+    parser.add_argument(
+        "--order",
+        choices=["seeds", "tasks"],
+        default="seeds",
+        help="seeds: seed 0 of every task and algorithm first (balanced seeds if interrupted); tasks: all seeds of the "
+        "first --tasks task before the next",
+    )
+    parser.add_argument("--compare-algos", nargs="*", default=["vbppe", "ephe_rw", "ars"], choices=list(ALGOS))
+    args = parser.parse_args(argv)
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
     if args.ray_workers < 0:
@@ -561,15 +779,19 @@ def main() -> None:
         budget_of = (lambda task: 2_000) if args.smoke else (lambda task: args.budget or TASKS[task])
         points, episodes = (2, 1) if args.smoke else (EVAL_POINTS, EVAL_EPISODES)
         ray = (args.ray_workers, args.ray_address)
+        seeds = range(args.first_seed, args.first_seed + (1 if args.smoke else args.seeds))
+        order = [(s, t) for s in seeds for t in args.tasks]
+        if args.order == "tasks":
+            order = [(s, t) for t in args.tasks for s in seeds]
         jobs = [
             (algo, task, seed, budget_of(task), max(budget_of(task) // points, 1), episodes, out, *ray)
-            for seed in range(args.first_seed, args.first_seed + (1 if args.smoke else args.seeds))
-            for task in args.tasks
+            for seed, task in order
             for algo in args.algos
             if not (out / "runs" / f"{algo}_{task}_seed{seed}.csv").exists()
         ]
         run_all(jobs, run_one, args.workers)
-    text = report(out, 3, SMOKE_REPS) if args.smoke else report(out)
+    compare = (args.compare, tuple(args.compare_algos))
+    text = report(out, 3, SMOKE_REPS, *compare) if args.smoke else report(out, 100, BOOTSTRAP_REPS, *compare)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(text + "\n")
     if out.resolve() == RESULTS:  # the issue-11 study's page; other folders have their own, hand-written pages

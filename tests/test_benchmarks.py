@@ -327,25 +327,37 @@ def test_mujoco_variants_are_their_entry_with_the_overrides():
     from benchmarks import mujoco
 
     for task in mujoco.TASKS:
-        base = mujoco.zoo_entry("vbppe", task)
         for name, (algo, overrides) in mujoco.VARIANTS.items():
+            base = mujoco.zoo_entry(algo, task)
             entry = mujoco.zoo_entry(name, task)
-            assert algo == "vbppe" and entry == {**base, **overrides, "n_envs": entry["n_envs"]}
-            # common random numbers in process: one env per episode of an iteration
-            assert entry["n_envs"] == entry["population_size"] * entry["n_eval_episodes"]
+            assert algo in ("vbppe", "ephe_rw") and entry == {**base, **overrides, "n_envs": entry["n_envs"]}
+            if entry.get("common_random_numbers"):  # in process: one env per episode of an iteration, probes too
+                probes = 4 if name == "vbppe_k1n" else 0
+                assert entry["n_envs"] == entry["population_size"] * entry["n_eval_episodes"] + probes
 
 
-def test_mujoco_prototype_variant_probes_its_own_task():
+def test_mujoco_probe_variant_is_the_package_option():
+    """``vbppe_k1n`` (the retired prototype's setting) is the package's PooledNoise with probes: its envs and steps."""
     pytest.importorskip("mujoco")
     from benchmarks import mujoco
-    from benchmarks.noise_probes import NoiseProbeVBPPE
+    from sb3_vbppe.vbppe import PooledNoise
 
-    model, _ = mujoco.build("vbppe_k1n", "Swimmer-v5", 0)
-    assert isinstance(model, NoiseProbeVBPPE) and model.noise_probes == 4 and model.noise_scale == 0.03
-    assert model.probe_env.num_envs == 4 and model.probe_env.envs[0].spec.id == "Swimmer-v5"
-    model.learn(2 * 1000 * (model.population_size + model.noise_probes))  # Swimmer: 1000-step episodes
-    assert model.num_timesteps == 2 * 1000 * (model.population_size + 4) and len(model.noise_ring) == 2
+    model, env = mujoco.build("vbppe_k1n", "Swimmer-v5", 0)
+    assert model.reward_model == PooledNoise(probes=4, scale=0.03) and env.num_envs == model.population_size + 4
+    model.learn(2 * 1000 * (model.population_size + 4))  # Swimmer: 1000-step episodes
+    assert model.num_timesteps == 2 * 1000 * (model.population_size + 4)
     assert model.last_iteration.v_tilde[0] > 0
+
+
+def test_mujoco_step_control_variants_build():
+    pytest.importorskip("mujoco")
+    from benchmarks import mujoco
+    from sb3_vbppe.common.step_control import ClipUpStep, CumulativeStepSize
+
+    for name, expected in [("vbppe_csa_d4", CumulativeStepSize(damping_factor=4.0)), ("ephe_rw_csa", CumulativeStepSize())]:
+        model, _ = mujoco.build(name, "Hopper-v5", 0)
+        assert model.step_control == expected
+    assert mujoco.build("vbppe_clipup", "Swimmer-v5", 0)[0].step_control == ClipUpStep(max_speed=0.3)
 
 
 def test_thin_keeps_the_evaluation_rows_of_archived_curves(tmp_path):

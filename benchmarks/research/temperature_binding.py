@@ -20,20 +20,21 @@ from collections import Counter
 import numpy as np
 import torch as th
 
-from benchmarks.sample_efficiency import parse_variant, variant_kwargs
+from benchmarks.sample_efficiency import n_envs_of, population_and_episodes, settings
 
 STATUSES = ("kl", "ess", "cap", "ess_at_zero")
 
 
 def trace(variant: str, seed: int, budget: int) -> list[tuple[str, float, float]]:
     """``(status, kl, ess)`` of every iteration of one run (VBPPE variants only)."""
-    from sb3_vbppe import VBPPE
     from sb3_vbppe.envs import make_vec_pendulum
 
-    algo, population, episodes, _ = parse_variant(variant)
+    algo, cls, kwargs = settings(variant)
     if algo != "vbppe":
         raise ValueError(f"variant must be a VBPPE variant (vbppe_...), got {variant!r}")
-    model = VBPPE("MlpPolicy", make_vec_pendulum(population * episodes, seed=seed), seed=seed, **variant_kwargs(variant))
+    population, episodes = population_and_episodes(variant)
+    env = make_vec_pendulum(n_envs_of(kwargs, population, episodes), seed=seed)
+    model = cls("MlpPolicy", env, seed=seed, **kwargs)
     rows = []
     while model.num_timesteps < budget:
         model.learn(1, reset_num_timesteps=False)  # one iteration: learn runs whole iterations
@@ -69,7 +70,7 @@ def main() -> None:
     print(f"| variant | seed | iterations | {header} | median KL | median ESS |")
     print("|---|---:|---|" + "---:|" * (len(STATUSES) + 2))
     for variant in args.variants:
-        kl_bound = float(variant_kwargs(variant).get("kl_bound", 0.5))
+        kl_bound = float(settings(variant)[2].get("kl_bound", 0.5))
         for seed in args.seeds:
             for line in report(variant, seed, trace(variant, seed, args.budget), kl_bound):
                 print(line, flush=True)
