@@ -95,16 +95,19 @@ def _split_name(name: str) -> tuple[str, int] | None:
     return (run, int(seed)) if name.endswith(".csv") and run and seed.isdigit() else None
 
 
-def _archived_curves(folder: Path) -> dict[str, bytes]:
-    """The curve files in ``folder``'s :data:`ARCHIVE`, by file name (none without an archive)."""
+def archived_files(folder: Path, sub: str = "curves") -> dict[str, bytes]:
+    """
+    The per-run files ``<sub>/<run>_seed<s>.csv`` in ``folder``'s :data:`ARCHIVE`, by file name (none without an
+    archive): the curves (``sub="curves"``) or the MuJoCo benchmark's runs (``sub="runs"``).
+    """
     path = folder / ARCHIVE
     if not path.exists():
         return {}
     curves = {}
     with tarfile.open(path, "r:xz") as archive:
         for member in archive.getmembers():
-            name = member.name.removeprefix("curves/")
-            if member.isfile() and member.name.startswith("curves/") and _split_name(name):
+            name = member.name.removeprefix(f"{sub}/")
+            if member.isfile() and member.name.startswith(f"{sub}/") and _split_name(name):
                 stream = archive.extractfile(member)
                 assert stream is not None
                 curves[name] = stream.read()
@@ -113,7 +116,7 @@ def _archived_curves(folder: Path) -> dict[str, bytes]:
 
 def finished_runs(folder: Path) -> set[str]:
     """The ``<run>_seed<s>`` names with a curve in ``folder`` (in ``curves/`` or its archive): what a rerun skips."""
-    names = set(_archived_curves(folder)) | {path.name for path in (folder / "curves").glob("*_seed*.csv")}
+    names = set(archived_files(folder)) | {path.name for path in (folder / "curves").glob("*_seed*.csv")}
     return {name.removesuffix(".csv") for name in names if _split_name(name)}
 
 
@@ -126,7 +129,7 @@ def load_curves(folder: Path, runs: Iterable[str] | None = None) -> dict[str, li
     :param folder: the output folder of a benchmark (e.g. ``benchmarks/results/paper``)
     :param runs: only these runs, in this order (those without a curve are left out); default: all, sorted by name
     """
-    texts = {name: data.decode() for name, data in _archived_curves(folder).items()}
+    texts = {name: data.decode() for name, data in archived_files(folder).items()}
     for path in (folder / "curves").glob("*_seed*.csv"):
         if _split_name(path.name):
             texts[path.name] = path.read_text()
@@ -153,11 +156,13 @@ def last_100(curve: dict[str, np.ndarray], column: str) -> float:
 
 def pack(folder: Path) -> list[str]:
     """
-    Move ``folder``'s curve files (``curves/<run>_seed<s>.csv``) and run logs (``*.log``) into its :data:`ARCHIVE`,
+    Move ``folder``'s curve files (``curves/<run>_seed<s>.csv``), the MuJoCo benchmark's run files
+    (``runs/<run>_seed<s>.csv``) and run logs (``*.log``) into its :data:`ARCHIVE`,
     replacing archived files of the same name (written to a temporary file, then renamed); ``curves/timing.csv``,
     tables and figures stay. Returns the names of the files moved.
     """
-    loose = sorted(p for p in (folder / "curves").glob("*_seed*.csv") if _split_name(p.name)) + sorted(folder.glob("*.log"))
+    loose = [p for sub in ("curves", "runs") for p in sorted((folder / sub).glob("*_seed*.csv")) if _split_name(p.name)]
+    loose += sorted(folder.glob("*.log"))
     if not loose:
         return []
     path = folder / ARCHIVE

@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import os
 import time
 from pathlib import Path
@@ -61,7 +62,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.type_aliases import PyTorchObs
 
-from benchmarks._runs import run_all, write_rows
+from benchmarks._runs import archived_files, run_all, write_rows
 from sb3_vbppe.common.policies import LinearPolicy
 
 RESULTS = Path(__file__).resolve().parent / "results" / "mujoco"
@@ -543,6 +544,13 @@ def load_runs(
     return {key: runs[key] for algo in ALGOS for task in TASKS if (key := (algo, task)) in runs}
 
 
+def run_files(out: Path) -> dict[str, str]:
+    """The run files of a results folder by name: ``runs/*.csv`` and those packed in its ``runs.tar.xz``."""
+    texts = {name: data.decode() for name, data in archived_files(out, "runs").items()}
+    texts |= {path.name: path.read_text() for path in (out / "runs").glob("*_seed*.csv")}
+    return texts
+
+
 def _load_folder(out: Path) -> dict[tuple[str, str], list[dict[str, np.ndarray]]]:
     """:func:`load_runs` of one folder."""
     recorded: dict[tuple[str, str, int], tuple[float, float]] = {}
@@ -551,13 +559,13 @@ def _load_folder(out: Path) -> dict[tuple[str, str], list[dict[str, np.ndarray]]
             for row in csv.DictReader(line for line in file if not line.startswith("#")):
                 recorded[row["algo"], row["task"], int(row["seed"])] = (float(row["final"]), float(row["wall_seconds"]))
     runs: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
+    texts = run_files(out)
     for algo in ALGOS:
         for task in TASKS:
             for seed in range(200):
-                path = out / "runs" / f"{algo}_{task}_seed{seed}.csv"
-                if path.exists():
-                    with open(path) as file:
-                        rows = list(csv.DictReader(file))
+                name = f"{algo}_{task}_seed{seed}.csv"
+                if name in texts:
+                    rows = list(csv.DictReader(io.StringIO(texts[name])))
                     data = {c: np.array([float(r[c]) if r[c] != "" else np.nan for r in rows]) for c in COLUMNS}
                 elif (algo, task, seed) in recorded:
                     final, seconds = recorded[algo, task, seed]
@@ -783,11 +791,12 @@ def main(argv: list[str] | None = None) -> None:
         order = [(s, t) for s in seeds for t in args.tasks]
         if args.order == "tasks":
             order = [(s, t) for t in args.tasks for s in seeds]
+        done = set(run_files(out))  # runs/ and the packed runs.tar.xz: a rerun skips both
         jobs = [
             (algo, task, seed, budget_of(task), max(budget_of(task) // points, 1), episodes, out, *ray)
             for seed, task in order
             for algo in args.algos
-            if not (out / "runs" / f"{algo}_{task}_seed{seed}.csv").exists()
+            if f"{algo}_{task}_seed{seed}.csv" not in done
         ]
         run_all(jobs, run_one, args.workers)
     compare = (args.compare, tuple(args.compare_algos))
