@@ -58,8 +58,16 @@ COLUMNS = ["iteration", "timesteps", "u_star", "population_return", "entropy_per
 #: deterministic policy evaluated as u* is (same episodes, same seeds). Its "J" is the 8 episodes of one update.
 ARS_VARIANT = "ars_zoo"
 ARS_EPISODES_PER_UPDATE = 8
+#: sep-CMA-ES (issue 33) on the same protocol, an UNTUNED anchor: pycma's ``CMAEvolutionStrategy`` with
+#: ``CMA_diagonal=True`` (Ros & Hansen 2008) on the same policy (the paper's MLP 3-40-40-1 tanh, acting with the
+#: distribution's mean, evaluated as u* is), started from VBPPE's start ``N(0, 1)`` (``x0 = 0``, ``sigma0`` = the
+#: paper's ``init_std``), pycma's default population for ``D = 1841`` (``4 + 3 ln D = 26``), one episode per candidate,
+#: all of an iteration's candidates from the same initial state (common random numbers, as the best VBPPE setting).
+#: pycma's stopping rules are reported, not obeyed: every run uses its budget.
+SEPCMA_VARIANT = "sepcma"
+SEPCMA_PENDULUM: dict[str, Any] = dict(sigma0=1.0, episodes=1, common_random_numbers=True)
 #: The anchors that are not our algorithms, with the episodes of one of their updates
-ANCHORS = {ARS_VARIANT: ARS_EPISODES_PER_UPDATE}
+ANCHORS = {ARS_VARIANT: ARS_EPISODES_PER_UPDATE, SEPCMA_VARIANT: 26}
 
 
 def settings(name: str) -> tuple[str, type, dict[str, Any]]:
@@ -112,6 +120,8 @@ def run_one(job: tuple[str, int, int, int, Path]) -> str:
     th.set_num_threads(1)
     if variant == ARS_VARIANT:
         return run_ars(seed, budget, eval_every, out)
+    if variant == SEPCMA_VARIANT:
+        return run_sepcma(seed, budget, eval_every, out)
     _, algo, kwargs = settings(variant)
     population, episodes = population_and_episodes(variant)
     model = algo("MlpPolicy", make_vec_pendulum(n_envs_of(kwargs, population, episodes), seed=seed), seed=seed, **kwargs)
@@ -199,6 +209,64 @@ def run_ars(seed: int, budget: int, eval_every: int, out: Path) -> str:
     model.learn(budget, callback=Evaluate())
     record()  # the end of the budget (an update never starts there, so it is not evaluated yet)
     return _write_curve(out, ARS_VARIANT, seed, budget, time.time() - start, rows)
+
+
+def run_sepcma(seed: int, budget: int, eval_every: int, out: Path) -> str:
+    """
+    Train :data:`SEPCMA_VARIANT` for ``budget`` env steps (:data:`SEPCMA_PENDULUM`), evaluating its mean policy at the
+    first iteration start after every ``eval_every`` steps and at the end, on u*'s episodes and seeds.
+    """
+    import cma
+    import torch as th
+    from torch import nn
+
+    from benchmarks.mujoco import _Uncounted
+    from sb3_vbppe import MlpPolicy
+    from sb3_vbppe.envs import evaluate_pendulum, make_vec_pendulum
+    from sb3_vbppe.rollout import JOB_SEED_MODULUS, run_vec_env
+
+    env = make_vec_pendulum(1)
+    policy = MlpPolicy(env.observation_space, env.action_space, net_arch=[40, 40], activation_fn=nn.Tanh, ensemble_size=0)
+    env_stream, sample_stream = np.random.SeedSequence(seed).spawn(2)
+    rng, sampler = np.random.default_rng(env_stream), np.random.default_rng(sample_stream)
+    options = dict(CMA_diagonal=True, randn=lambda *shape: sampler.standard_normal(shape), seed=np.nan, verbose=-9)
+    es = cma.CMAEvolutionStrategy(np.zeros(policy.n_params), float(SEPCMA_PENDULUM["sigma0"]), options)
+    env = make_vec_pendulum(int(es.popsize) * int(SEPCMA_PENDULUM["episodes"]), seed=seed)
+    rows: list[dict[str, Any]] = []
+    pending = sorted(m for m in {*range(eval_every, budget + 1, eval_every), *BUDGETS} if m <= budget)
+    steps, iteration, stopped = 0, 0, None
+
+    def act_with_mean() -> None:
+        policy.set_acting_params(th.as_tensor(np.asarray(es.mean, dtype=np.float32)), th.zeros(0, policy.n_params))
+
+    def record() -> None:
+        eval_seed = EVAL_SEED_OFFSET + 10_000 * seed + len(rows)
+        u_star = float(evaluate_pendulum(policy, EVAL_EPISODES, eval_seed).mean())
+        rows.append(dict(iteration=iteration, timesteps=steps, u_star=u_star, population_return="", entropy_per_param=""))
+
+    start = time.time()
+    act_with_mean()
+    while steps < budget:
+        if pending and steps >= pending[0]:
+            while pending and steps >= pending[0]:
+                pending.pop(0)
+            record()
+        solutions = es.ask()
+        candidates = np.asarray(solutions, dtype=np.float32)
+        env_seed = int(rng.integers(JOB_SEED_MODULUS))
+        crn = bool(SEPCMA_PENDULUM["common_random_numbers"])
+        result = run_vec_env(policy, env, candidates, int(SEPCMA_PENDULUM["episodes"]), env_seed, _Uncounted(), crn)
+        assert result is not None
+        steps += int(result.lengths.sum())
+        iteration += 1
+        es.tell(solutions, (-result.returns.mean(axis=1)).tolist())
+        act_with_mean()
+        if stopped is None and es.stop():
+            stopped = (dict(es.stop()), steps)
+    record()
+    if stopped is not None:
+        print(f"sepcma seed {seed}: pycma would have stopped at {stopped[1]} steps ({stopped[0]})", flush=True)
+    return _write_curve(out, SEPCMA_VARIANT, seed, budget, time.time() - start, rows)
 
 
 def evaluations(d: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -301,7 +369,8 @@ def figure(curves: dict[str, list[dict[str, np.ndarray]]], out: Path) -> None:
     panels: dict[tuple[str, str], list[tuple[str, str]]] = {}
     for variant in curves:
         if variant in ANCHORS:
-            panels.setdefault(("ars", "the RL Zoo's Pendulum-v1 entry"), []).append((variant, variant))
+            title = "the RL Zoo's Pendulum-v1 entry" if variant == ARS_VARIANT else "sep-CMA-ES (pycma), untuned"
+            panels.setdefault((variant, title), []).append((variant, variant))
             continue
         if not variant_tokens.is_token_name(variant):
             panels.setdefault((variant.split("_")[0], "named settings"), []).append((variant, variant))

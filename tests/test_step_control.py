@@ -151,7 +151,7 @@ def test_bad_step_controls_are_refused_naming_the_argument(make_control, match):
 def test_bad_step_control_arguments_of_the_algorithm():
     with pytest.raises(TypeError, match="step_control must be"):
         make(VBPPE, step_control=3)
-    with pytest.raises(ValueError, match="not a step control"):
+    with pytest.raises(ValueError, match="not the spelling of one of"):
         make(VBPPE, step_control="csa")
     # Eq. (6) gives df = 2 alpha0 + J = J - 1 with the paper's prior: J = 3 has an infinite variance.
     with pytest.raises(ValueError, match="df > 2"):

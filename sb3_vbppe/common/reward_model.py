@@ -26,7 +26,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from torch import nn
+
+from sb3_vbppe.common.spelling import Spelled
 
 if TYPE_CHECKING:
     from sb3_vbppe.common.normal_gamma import NormalGammaPrior
@@ -93,7 +94,7 @@ class ScoredCandidates:
     extra_fitness: np.ndarray | None = None
 
 
-class RewardModel(ABC):
+class RewardModel(Spelled, ABC):
     """
     How each candidate's mean fitness is estimated (see the module docstring for the protocol).
 
@@ -104,6 +105,7 @@ class RewardModel(ABC):
 
     #: the algorithm's settings, once bound
     context: RewardModelContext | None = None
+    _bound_attributes = ("context",)
 
     def bind(self, context: RewardModelContext) -> None:
         """
@@ -122,35 +124,9 @@ class RewardModel(ABC):
     def estimate(self, scored: ScoredCandidates) -> RewardEstimate:
         """``(r_tilde, v_tilde)`` of the iteration's candidates, each ``(J,)``; it may update the model's state."""
 
-    def state_modules(self) -> dict[str, nn.Module]:
-        """The model's state, by attribute name (saved, loaded and rolled back with the search state)."""
-        return {}
-
     def state_layout(self) -> tuple[Any, ...]:
         """What sizes the saved state: a model whose layout differs cannot take over a saved model's state."""
         return (type(self).__name__,)
-
-    def _arguments(self) -> dict[str, Any]:
-        """The constructor arguments that differ from their defaults (for ``repr``)."""
-        return {}
-
-    def __repr__(self) -> str:
-        arguments = ", ".join(f"{key}={value!r}" for key, value in self._arguments().items())
-        return f"{type(self).__name__}({arguments})"
-
-    def __eq__(self, other: object) -> bool:
-        return type(other) is type(self) and repr(other) == repr(self)
-
-    def __hash__(self) -> int:
-        return hash(repr(self))
-
-    def __getstate__(self) -> dict[str, Any]:
-        # The configuration only: the state goes with the model's state dicts, and bind() rebuilds it after load.
-        state = dict(self.__dict__)
-        state.pop("context", None)
-        for name in self.state_modules():
-            state.pop(name, None)
-        return state
 
     def _bound(self) -> RewardModelContext:
         if self.context is None:

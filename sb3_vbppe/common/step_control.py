@@ -33,6 +33,7 @@ import numpy as np
 import torch as th
 from torch import nn
 
+from sb3_vbppe.common.spelling import Spelled, parse_spelling
 from sb3_vbppe.common.validation import check_int, check_real
 
 # --- the formulas ---------------------------------------------------------------------------------------------------
@@ -139,7 +140,7 @@ class StepInput:
     weights: np.ndarray
 
 
-class StepControl(ABC):
+class StepControl(Spelled, ABC):
     """
     What happens after eq. (6) (see the module docstring). Constructor arguments are the configuration (pickled with
     the saved model); :meth:`bind` builds the state, a torch module (:meth:`state_modules`), saved with the model's
@@ -150,6 +151,7 @@ class StepControl(ABC):
     n_params: int | None = None
     #: the state (built by :meth:`bind`)
     state: VectorState | None = None
+    _bound_attributes = ("n_params",)
 
     def bind(self, n_params: int, population_size: int, min_df: float) -> None:
         """
@@ -165,29 +167,6 @@ class StepControl(ABC):
     @abstractmethod
     def step(self, update: StepInput) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
         """The new location and scale ``(D,)`` and what to log (``train/step_control/<key>``); updates the state."""
-
-    def state_modules(self) -> dict[str, nn.Module]:
-        """The state, by attribute name (saved, loaded and rolled back with the search state)."""
-        return {}
-
-    def _arguments(self) -> dict[str, Any]:
-        return {}
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}({', '.join(f'{k}={v!r}' for k, v in self._arguments().items())})"
-
-    def __eq__(self, other: object) -> bool:
-        return type(other) is type(self) and repr(other) == repr(self)
-
-    def __hash__(self) -> int:
-        return hash(repr(self))
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = dict(self.__dict__)
-        for name in self.state_modules():
-            state.pop(name, None)
-        state.pop("n_params", None)
-        return state
 
 
 class VectorState(nn.Module):
@@ -323,18 +302,4 @@ def parse_step_control(text: str) -> StepControl:
 
     :raises ValueError: if ``text`` is not such a call
     """
-    import ast
-
-    try:
-        call = ast.parse(text.strip(), mode="eval").body
-        if not (isinstance(call, ast.Call) and isinstance(call.func, ast.Name) and not call.args):
-            raise ValueError
-        kwargs = {keyword.arg: ast.literal_eval(keyword.value) for keyword in call.keywords if keyword.arg is not None}
-        if len(kwargs) != len(call.keywords) or call.func.id not in STEP_CONTROLS:
-            raise ValueError
-    except (SyntaxError, ValueError) as error:
-        raise ValueError(
-            f"step_control={text!r} is not a step control's spelling: one of {sorted(STEP_CONTROLS)} called with "
-            "literal keyword arguments, e.g. 'CumulativeStepSize()'"
-        ) from error
-    return STEP_CONTROLS[call.func.id](**kwargs)
+    return parse_spelling(text, STEP_CONTROLS, "step_control", "CumulativeStepSize()")

@@ -19,7 +19,6 @@ spelling (``reward_model="regression"``, ``reward_history``, ``reward_model_kwar
 
 from __future__ import annotations
 
-import ast
 import math
 import warnings
 from typing import Any
@@ -37,6 +36,7 @@ from sb3_vbppe.common.reward_model import (
     ScoredCandidates,
 )
 from sb3_vbppe.common.ring import IterationRing
+from sb3_vbppe.common.spelling import parse_spelling
 from sb3_vbppe.common.validation import check_int, check_real
 from sb3_vbppe.vbppe.gaussian_process import KERNELS, Kernel, regression_estimate
 from sb3_vbppe.vbppe.noise import NoiseHistory, noise_dof, noise_sums, pooled_noise_variance
@@ -349,22 +349,14 @@ def parse_reward_model(text: str) -> RewardModel:
     """
     allowed = reward_model_classes()
     try:
-        call = ast.parse(text.strip(), mode="eval").body
-        if not (isinstance(call, ast.Call) and isinstance(call.func, ast.Name) and not call.args):
-            raise ValueError
-        kwargs = {keyword.arg: ast.literal_eval(keyword.value) for keyword in call.keywords if keyword.arg is not None}
-        if len(kwargs) != len(call.keywords) or call.func.id not in allowed:
-            raise ValueError
-    except (SyntaxError, ValueError) as error:
+        return parse_spelling(text, allowed, "reward_model", "PooledNoise(probes=4)")
+    except ValueError as error:
+        if isinstance(error.__cause__, TypeError):  # the class refused its arguments: that message says which
+            raise
         raise ValueError(
             f"reward_model={text!r} is neither a reward model's spelling (one of {sorted(allowed)} called with literal "
             f"keyword arguments, e.g. 'PooledNoise(probes=4)') nor a 0.2.0 name {REWARD_MODELS_020}"
         ) from error
-    try:
-        model: RewardModel = allowed[call.func.id](**kwargs)
-    except TypeError as error:  # an argument the class does not take
-        raise ValueError(f"reward_model={text!r}: {error}") from error
-    return model
 
 
 def spelling_of(model: RewardModel) -> str:
