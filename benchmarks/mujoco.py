@@ -154,6 +154,9 @@ ARS_FALLBACK = "Hopper-v4"
 #: env); with one env every step the VecEnv takes is a counted step of a candidate's episode.
 SEPCMA: dict[str, Any] = dict(popsize=16, episodes=1, sigma0=0.1, n_envs=1)
 COLUMNS = ["timesteps", "eval_return", "eval_std", "eval_mean_policy", "wall_seconds"]
+#: Written since 0.3.0 for our algorithms at every evaluation (empty for ARS and sep-CMA-ES; older files lack them):
+#: the search distribution's entropy per parameter and what the step control logged of the last iteration.
+TRACE_COLUMNS = ["entropy_per_param", "step_global_factor", "step_path_length", "step_norm", "step_speed"]
 
 
 def zoo_entry(algo: str, task: str) -> dict[str, Any]:
@@ -416,6 +419,12 @@ def run_one(job: tuple[str, str, int, int, int, int, Path, int, str | None]) -> 
     def record() -> None:
         u_star, spread = evaluate(model, task, seed, env, episodes=episodes)
         mean_policy = evaluate(model, task, seed, env, True, episodes)[0] if not single_policy else ""
+        trace: dict[str, Any] = dict.fromkeys(TRACE_COLUMNS, "")
+        if not single_policy:
+            trace["entropy_per_param"] = model.search_distribution.entropy_per_param()
+            last = model.last_iteration
+            for key, value in ({} if last is None else last.step_diagnostics).items():
+                trace[f"step_{key}"] = value
         rows.append(
             dict(
                 timesteps=model.num_timesteps,
@@ -423,6 +432,7 @@ def run_one(job: tuple[str, str, int, int, int, int, Path, int, str | None]) -> 
                 eval_std=spread,
                 eval_mean_policy=mean_policy,
                 wall_seconds=round(time.time() - start, 1),
+                **{key: trace[key] for key in TRACE_COLUMNS},
             )
         )
         next_eval[0] += eval_every
@@ -451,7 +461,7 @@ def run_one(job: tuple[str, str, int, int, int, int, Path, int, str | None]) -> 
     env.close()
     path = out / "runs" / f"{algo}_{task}_seed{seed}.csv"
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_rows(path, COLUMNS, rows)
+    write_rows(path, COLUMNS + TRACE_COLUMNS, rows)
     summary = f"{algo} {task} seed {seed}: {time.time() - start:.0f} s, final {rows[-1]['eval_return']:.1f}"
     if getattr(model, "stopped", None) is not None:  # pycma's termination report (the run went on to its budget)
         criteria, steps = model.stopped
