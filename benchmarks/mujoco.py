@@ -127,6 +127,8 @@ EVAL_EPISODES = 10
 EVAL_POINTS = 20
 #: Bootstrap resamples of every confidence interval (rliable's default); each curve point of the figure gets a quarter.
 BOOTSTRAP_REPS = 2000
+#: The seed of the bootstrap, so that a report of the same runs is the same page
+BOOTSTRAP_SEED = 0
 #: ``--smoke``: a few resamples, enough to exercise the report (its intervals mean nothing with one seed anyway).
 SMOKE_REPS = 20
 EVAL_SEED_OFFSET = 3_000_000
@@ -609,6 +611,7 @@ def report(
     runs = load_runs(out, compare, compare_algos)
     if not runs:
         return "no runs yet"
+    np.random.seed(BOOTSTRAP_SEED)  # rliable's bootstrap draws from numpy's global generator: the same page each time
     random = random_scores(out, random_episodes)
     lines = [
         "| task | env steps (median run) | algorithm | seeds | final score: IQM [95% CI] | mean [95% CI] "
@@ -818,12 +821,31 @@ def main(argv: list[str] | None = None) -> None:
     print(text)
 
 
+def verdict_line(runs: dict[tuple[str, str], list[dict[str, np.ndarray]]], ours: str = "vbppe", other: str = "ars") -> str:
+    """
+    The page's verdict: on how many of the tasks both have runs of ``ours``'s IQM of final scores is at least
+    ``other``'s, and which (the IQM of :func:`report`'s table: the mean of the middle half of the seeds).
+    """
+    from scipy import stats
+
+    def iqm(algo: str, task: str) -> float:
+        return float(stats.trim_mean([d["eval_return"][-1] for d in runs[algo, task]], 0.25))
+
+    tasks = [t for t in TASKS if (ours, t) in runs and (other, t) in runs]
+    if not tasks:
+        return f"**Verdict:** no task has runs of both {ours} and {other} yet."
+    won = [t for t in tasks if iqm(ours, t) >= iqm(other, t)]
+    named = ", ".join(won) if won else "none"
+    return f"**Verdict:** {ours}'s IQM is at least {other}'s on {len(won)} of {len(tasks)} tasks ({named})."
+
+
 def summary_page(out: Path, table: str) -> str:
     """The results page beside the folder (``results/mujoco.md``): how the runs were made, how many finished, the table."""
     import platform
 
     runs = load_runs(out)
     finished = sum(len(seeds) for seeds in runs.values())
+    verdict = verdict_line(runs)
     seconds = sum(float(d["wall_seconds"][-1]) for seeds in runs.values() for d in seeds)
     expected = len({a for a, _ in runs}) * len({t for _, t in runs}) * SEEDS
     minutes = {key: [float(d["wall_seconds"][-1]) / 60 for d in seeds] for key, seeds in runs.items() if seeds}
@@ -832,6 +854,8 @@ def summary_page(out: Path, table: str) -> str:
     return "\n".join(
         [
             "# MuJoCo locomotion: VBPPE and EPHE-RW against ARS (issue 11)",
+            "",
+            verdict,
             "",
             "Command: `python -m benchmarks.mujoco --workers 2` (resumable: a rerun skips finished runs), then "
             "`python -m benchmarks.mujoco --report-only` for this page.",
