@@ -43,6 +43,20 @@ def train_and_score(algo: str, env_id: str, params: dict[str, Any], seed: int, s
     return mean
 
 
+def _step_control_params(step_control: Any) -> dict[str, Any]:
+    """An entry's ``step_control`` as raw parameters of the search space (``"none"``, ``"csa"`` or ``"clipup"``)."""
+    from sb3_vbppe.common.step_control import ClipUpStep, CumulativeStepSize, parse_step_control
+
+    if step_control is None:
+        return {"step_control": "none"}
+    control = parse_step_control(step_control) if isinstance(step_control, str) else step_control
+    if isinstance(control, CumulativeStepSize):
+        return {"step_control": "csa", "csa_damping": control.damping_factor}
+    if isinstance(control, ClipUpStep):
+        return {"step_control": "clipup", "clipup_max_speed": control.max_speed}
+    raise ValueError(f"the entry's step control {control!r} is not in the search space")
+
+
 def entry_params(algo: str, env_id: str) -> dict[str, Any]:
     """The packaged entry of ``env_id`` as raw parameters of the search space (:mod:`sb3_vbppe.zoo.samplers`)."""
     from sb3_vbppe.vbppe import GaussianProcess, PooledNoise, Replicates, RewardModel, SampleMean
@@ -61,6 +75,7 @@ def entry_params(algo: str, env_id: str) -> dict[str, Any]:
     params["net_arch"] = names[0]
     params["normalize_observations"] = bool(entry.get("normalize_observations", False))
     params["mirrored_sampling"] = bool(entry.get("mirrored_sampling", False))
+    params |= _step_control_params(entry.get("step_control"))
     if algo == "ephe_rw":
         params["min_std"] = entry["min_std"]
         return params

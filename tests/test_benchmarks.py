@@ -242,7 +242,12 @@ def test_tuning_enqueues_the_packaged_entry(tmp_path):
 
     expected = {"population_size": 16, "n_eval_episodes": 4, "kl_bound": 0.5, "ess_fraction": 0.5, "init_std": 0.25}
     assert entry_params("vbppe", "Swimmer-v5") == dict(
-        expected, net_arch="linear", normalize_observations=True, mirrored_sampling=False, reward_model="replicates"
+        expected,
+        net_arch="linear",
+        normalize_observations=True,
+        mirrored_sampling=False,
+        step_control="none",
+        reward_model="replicates",
     )
     assert entry_params("ephe_rw", "Hopper-v5")["min_std"] == 1e-3
     tuned = entry_params("vbppe", "InvertedDoublePendulum-v5")

@@ -19,7 +19,7 @@ from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "examples").glob("*.py"))
-NEEDS = {"ray_pendulum.py": "ray", "mujoco_linear.py": "mujoco"}
+NEEDS = {"ray_pendulum.py": "ray", "mujoco_linear.py": "mujoco", "export.py": "onnxruntime"}
 SUBPROCESS = {"ray_pendulum.py"}
 UNCAPPED = {"reproducibility.py"}  # a few iterations of the vectorised Pendulum, and it counts them
 

@@ -437,3 +437,129 @@ def test_load_entry_errors():
         load_entry("ppo", "Pendulum-v1")
     with pytest.raises(ValueError, match=r"env_id 'CartPole-v1' has no entry in vbppe.yml; the entries are \[.*'Pendulum-v1'"):
         load_entry("vbppe", "CartPole-v1")
+
+
+# --- record_video, push_to_hub, load_from_hub -------------------------------------------------------------------------
+
+REPO_ID = "someone/vbppe-Pendulum-v1"  # rl_zoo3's default repository name: <organization>/<algo>-<env>
+#: What rl_zoo3's push_to_hub puts in the repository (the video, replay.mp4, only when rendering) and load_from_hub reads
+HUB_FILES = {"vbppe-Pendulum-v1.zip", "config.yml", "args.yml", "env_kwargs.yml", "train_eval_metrics.zip"}
+
+
+def test_zoo_record_video(trained, tmp_path):
+    """``record_video`` of a zoo-trained VBPPE: SB3's VecVideoRecorder (moviepy) of Pendulum's rgb frames (pygame)."""
+    for module in ("moviepy", "pygame"):
+        if importlib.util.find_spec(module) is None:
+            pytest.skip(f"record_video needs {module} (the `tests` extra)")
+    out = zoo(
+        "record_video",
+        *("--algo", "vbppe", "--env", "Pendulum-v1", "-f", str(trained / "logs"), "-n", "50"),
+        *("--output-folder", str(tmp_path / "videos")),
+        cwd=tmp_path,
+    )
+    (video,) = (tmp_path / "videos").glob("*.mp4")
+    assert video.name == "final-model-vbppe-Pendulum-v1-step-0-to-step-50.mp4" and video.stat().st_size > 0
+    assert "Loading" in out and str(trained / "logs" / "vbppe" / "Pendulum-v1_1" / "Pendulum-v1.zip") in out
+
+
+@pytest.fixture(scope="module")
+def pushed(trained, tmp_path_factory):
+    """
+    ``push_to_hub`` of the zoo-trained VBPPE up to the network: huggingface_hub's ``HfApi.create_repo``,
+    ``snapshot_download`` and ``upload_folder`` (the calls of rl_zoo3's ``package_to_hub`` that reach the Hub) are
+    replaced by recorders. The network calls themselves are not tested here (the Hub cannot be reached from the tests).
+    Returns the recorded calls and the local repository folder that would have been uploaded.
+    """
+    from huggingface_hub import HfApi
+
+    from sb3_vbppe.zoo import main
+
+    tmp = tmp_path_factory.mktemp("hub")
+    calls: dict = {}
+
+    def create_repo(self, repo_id, **kwargs):
+        calls["create_repo"] = dict(repo_id=repo_id, **kwargs)
+        return f"https://huggingface.co/{repo_id}"
+
+    def snapshot_download(self, repo_id, local_dir, **kwargs):
+        calls["snapshot_download"] = dict(repo_id=repo_id, local_dir=Path(local_dir))
+        Path(local_dir).mkdir(parents=True, exist_ok=True)  # a new, empty repository
+        return str(local_dir)
+
+    def upload_folder(self, repo_id, folder_path, **kwargs):
+        files = sorted(path.name for path in Path(folder_path).iterdir())
+        calls["upload_folder"] = dict(repo_id=repo_id, folder_path=Path(folder_path), files=files, **kwargs)
+
+    hf_push = importlib.import_module("huggingface_sb3.push_to_hub")
+    had_generate_metadata = hasattr(hf_push, "generate_metadata")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.chdir(tmp)  # rl_zoo3 builds the repository in ./hub/<name>
+        patch.setattr(HfApi, "create_repo", create_repo)
+        patch.setattr(HfApi, "snapshot_download", snapshot_download)
+        patch.setattr(HfApi, "upload_folder", upload_folder)
+        args = ["--algo", "vbppe", "--env", "Pendulum-v1", "-f", str(trained / "logs"), "-orga", "someone"]
+        main(["push_to_hub", *args, "-m", "VBPPE on Pendulum", "--no-render"])  # --no-render: no replay video
+    # The compatibility shim (rl_zoo3 2.9 imports a name that sb3-team-hf-integration 3.2 renamed) is undone
+    assert hasattr(hf_push, "generate_metadata") == had_generate_metadata
+    return calls, tmp / "hub" / "vbppe-Pendulum-v1"
+
+
+def test_zoo_push_to_hub(pushed, trained):
+    """
+    ``push_to_hub`` creates ``someone/vbppe-Pendulum-v1`` and uploads the packaged model (the zip, its unzipped
+    members, the run's config files, the evaluation, the model card). Up to the network call only: the Hub itself is
+    replaced by recorders (:func:`pushed`).
+    """
+    calls, repo = pushed
+    assert calls["create_repo"]["repo_id"] == REPO_ID and calls["snapshot_download"]["repo_id"] == REPO_ID
+    upload = calls["upload_folder"]
+    assert upload["repo_id"] == REPO_ID and upload["commit_message"] == "VBPPE on Pendulum"
+    assert upload["folder_path"] == Path("hub") / "vbppe-Pendulum-v1"
+    assert HUB_FILES | {"README.md", "results.json", "vbppe-Pendulum-v1"} <= set(upload["files"])
+    run_dir = trained / "logs" / "vbppe" / "Pendulum-v1_1"
+    assert (repo / "config.yml").read_text() == (run_dir / "Pendulum-v1" / "config.yml").read_text()
+    assert "# **VBPPE** Agent playing **Pendulum-v1**" in (repo / "README.md").read_text()
+    obs = np.random.default_rng(0).normal(size=(5, 3)).astype(np.float32)
+    uploaded = ZOO_ALGOS["vbppe"].load(repo / "vbppe-Pendulum-v1.zip")
+    original = ZOO_ALGOS["vbppe"].load(run_dir / "Pendulum-v1.zip")
+    np.testing.assert_array_equal(uploaded.predict(obs)[0], original.predict(obs)[0])
+
+
+def test_zoo_load_from_hub(pushed, tmp_path, monkeypatch):
+    """
+    ``load_from_hub`` downloads the pushed repository's files into the zoo's layout, which ``enjoy`` and ``load`` read.
+    Up to the network call only: huggingface_hub's ``hf_hub_download`` (what ``huggingface_sb3.load_from_hub`` calls)
+    serves the files of the repository that :func:`pushed` built, and answers a missing file as the Hub does (404).
+    """
+    from unittest import mock
+
+    import huggingface_hub
+    import huggingface_sb3
+    from huggingface_hub import errors
+
+    from sb3_vbppe.zoo import main
+
+    _, repo = pushed
+    downloads = []
+
+    def hf_hub_download(repo_id, filename, **kwargs):
+        downloads.append((repo_id, filename))
+        if not (repo / filename).is_file():
+            error = getattr(errors, "RemoteEntryNotFoundError", errors.EntryNotFoundError)
+            raise error(f"404 Client Error: Entry Not Found for {repo_id}/{filename}", response=mock.MagicMock())
+        return str(repo / filename)
+
+    monkeypatch.setattr(huggingface_hub, "hf_hub_download", hf_hub_download)
+    monkeypatch.setenv("TRUST_REMOTE_CODE", "True")  # huggingface_sb3 refuses to fetch pickled files without it
+    download = huggingface_sb3.load_from_hub
+    main(["load_from_hub", "--algo", "vbppe", "--env", "Pendulum-v1", "-f", str(tmp_path / "logs"), "-orga", "someone"])
+    assert huggingface_sb3.load_from_hub is download  # the compatibility wrapper is undone
+    assert {repo_id for repo_id, _ in downloads} == {REPO_ID}
+    assert {filename for _, filename in downloads} == HUB_FILES | {"vec_normalize.pkl"}  # the last one is missing
+    run_dir = tmp_path / "logs" / "vbppe" / "Pendulum-v1_1"
+    assert (run_dir / "Pendulum-v1.zip").read_bytes() == (repo / "vbppe-Pendulum-v1.zip").read_bytes()
+    assert {path.name for path in (run_dir / "Pendulum-v1").iterdir()} == {"config.yml", "args.yml", "env_kwargs.yml"}
+    assert sorted(p.name for p in run_dir.glob("*.monitor.csv")) == [f"{i}.monitor.csv" for i in range(4)]
+    logs = str(tmp_path / "logs")
+    out = zoo("enjoy", "--algo", "vbppe", "--env", "Pendulum-v1", "-f", logs, "--no-render", "-n", "200", cwd=tmp_path)
+    assert "Mean episode length: 200.00 +/- 0.00" in out

@@ -133,4 +133,4 @@ class ActionKernelVBPPE(VBPPE):
             regression.history, pendulum_states(int(action_states)), iteration_offsets=regression._iteration_offsets
         )
         super().__init__(policy, env, reward_model=model, **kwargs)
-        model.policy = self.policy
+        self.reward_model.policy = self.policy  # type: ignore[attr-defined]  # the model holds its own copy

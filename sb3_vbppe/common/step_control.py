@@ -235,7 +235,7 @@ class CumulativeStepSize(StepControl):
         self.state.variance.fill_(variance)
         self.state.total.add_(log_factor)
         diagnostics = {
-            "global_factor": math.exp(float(self.state.total)),
+            "global_factor": float(np.exp(float(self.state.total))),  # inf (no error) if it ever overflows
             "path_length": path_norm / math.sqrt(variance) / expected_norm_of_standard_normal(dim),
             "step_norm": float(np.linalg.norm(update.new_loc - update.old_loc)),
         }

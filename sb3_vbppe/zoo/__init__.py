@@ -1,14 +1,18 @@
 """
 rl-baselines3-zoo with VBPPE and EPHE-RW registered, without forking it (``pip install "sb3-vbppe[zoo]"``).
 
-``python -m sb3_vbppe.zoo [train|enjoy] <rl_zoo3 arguments>`` adds the two algorithms to rl_zoo3's algorithm table,
-their Optuna search spaces (:mod:`sb3_vbppe.zoo.samplers`) to its hyperparameter-search tables, and hands over to
-rl_zoo3's own ``train`` (the default) or ``enjoy``, so every zoo option works as usual and runs land in the zoo's
-layout (``logs/<algo>/<env>_<n>/``: monitor csv, ``evaluations.npz``, TensorBoard with ``-tb``, ``<env>/config.yml``,
-the saved model)::
+``python -m sb3_vbppe.zoo [train|enjoy|record_video|push_to_hub|load_from_hub] <rl_zoo3 arguments>`` adds the two
+algorithms to rl_zoo3's algorithm table, their Optuna search spaces (:mod:`sb3_vbppe.zoo.samplers`) to its
+hyperparameter-search tables, and hands over to rl_zoo3's own ``train`` (the default), ``enjoy``, ``record_video``,
+``push_to_hub`` or ``load_from_hub``, so every zoo option works as usual and runs land in the zoo's layout
+(``logs/<algo>/<env>_<n>/``: monitor csv, ``evaluations.npz``, TensorBoard with ``-tb``, ``<env>/config.yml``, the
+saved model)::
 
     python -m sb3_vbppe.zoo --algo vbppe --env Pendulum-v1 --seed 0
     python -m sb3_vbppe.zoo enjoy --algo vbppe --env Pendulum-v1 -f logs --no-render -n 1000
+    python -m sb3_vbppe.zoo record_video --algo vbppe --env Pendulum-v1 -f logs -n 200 -o videos
+    python -m sb3_vbppe.zoo push_to_hub --algo vbppe --env Pendulum-v1 -f logs -orga <user> -m "VBPPE on Pendulum"
+    python -m sb3_vbppe.zoo load_from_hub --algo vbppe --env Pendulum-v1 -f logs -orga <user>
     python -m sb3_vbppe.zoo --algo vbppe --env MountainCarContinuous-v0 -optimize --n-trials 20
 
 The algorithm names are ``vbppe`` and ``ephe_rw``. Their hyperparameter files ship with the package
@@ -18,15 +22,21 @@ The algorithm names are ``vbppe`` and ``ephe_rw``. Their hyperparameter files sh
 the shipped files as rl_zoo3 does. The hyperparameter search (``-optimize``) samples the spaces of
 :mod:`sb3_vbppe.zoo.samplers` and evaluates each trial's model once per iteration
 (:class:`~sb3_vbppe.zoo.callbacks.IterationTrialEvalCallback`).
+
+``record_video``, ``push_to_hub`` and ``load_from_hub`` are rl_zoo3 modules without a function to call: they run as
+``__main__`` (:data:`SCRIPT_COMMANDS`), in this process, after the registration. The two Hub scripts of rl_zoo3 2.9
+predate renames in the Hub libraries; :func:`hub_compatibility` bridges them while such a command runs.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib
 import importlib.resources
+import runpy
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import TYPE_CHECKING, Any, NoReturn
 
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
@@ -39,7 +49,9 @@ if TYPE_CHECKING:
 #: The names under which the algorithms are registered in rl_zoo3
 ZOO_ALGOS: dict[str, type[ParameterExplorationAlgorithm]] = {"vbppe": VBPPE, "ephe_rw": EPHERW}
 #: The rl_zoo3 scripts ``python -m sb3_vbppe.zoo`` runs (the first argument; ``train`` when it is none of them)
-COMMANDS = ("train", "enjoy")
+COMMANDS = ("train", "enjoy", "record_video", "push_to_hub", "load_from_hub")
+#: The commands that are rl_zoo3 modules run as ``__main__`` (``rl_zoo3.<command>``), having no function to call
+SCRIPT_COMMANDS = ("record_video", "push_to_hub", "load_from_hub")
 
 
 def register() -> None:
@@ -151,11 +163,87 @@ def packaged_config_algo(args: Sequence[str]) -> str | None:
     return None
 
 
+#: Marks an attribute that :func:`hub_compatibility` added (deleted afterwards)
+_MISSING = object()
+
+
+@contextlib.contextmanager
+def hub_compatibility() -> Iterator[None]:
+    """
+    While the block runs, bridge two renames between rl_zoo3 2.9's Hub scripts and the Hub libraries it now gets
+    (each only where the installed libraries need it; both are undone afterwards):
+
+    * ``rl_zoo3.push_to_hub`` imports ``generate_metadata`` from ``huggingface_sb3.push_to_hub``, which
+      sb3-team-hf-integration 3.2 (the ``huggingface_sb3`` that rl_zoo3 2.9 requires) renamed ``_generate_metadata``,
+      returning a ``ModelCardData``: ``generate_metadata`` is provided as ``_generate_metadata(...).to_dict()``, the
+      dict that huggingface-sb3 3.0's function returned.
+    * ``rl_zoo3.load_from_hub`` downloads the optional ``vec_normalize.pkl`` and expects ``requests``' ``HTTPError`` if
+      the repository has none (every model trained without ``VecNormalize``); huggingface_hub 1.0 and later raise
+      ``RemoteEntryNotFoundError``, no longer a ``requests`` error: ``huggingface_sb3.load_from_hub`` re-raises a
+      missing file's error as ``requests.exceptions.HTTPError``. Other errors (no network, no such repository) pass.
+    """
+    patches: list[tuple[Any, str, Any]] = []  # (module, name, the value before, or _MISSING)
+    try:
+        import huggingface_sb3
+
+        # The module (the package's attribute of that name is its function push_to_hub)
+        sb3_push = importlib.import_module("huggingface_sb3.push_to_hub")
+    except ModuleNotFoundError:
+        yield
+        return
+    renamed = getattr(sb3_push, "_generate_metadata", None)
+    if not hasattr(sb3_push, "generate_metadata") and renamed is not None:
+
+        def generate_metadata(model_name: str, env_id: str, mean_reward: float, std_reward: float) -> dict[str, Any]:
+            metadata = renamed(model_name, env_id, mean_reward, std_reward)
+            return dict(metadata.to_dict()) if hasattr(metadata, "to_dict") else dict(metadata)
+
+        patches.append((sb3_push, "generate_metadata", _MISSING))
+        sb3_push.generate_metadata = generate_metadata  # type: ignore[attr-defined]
+    missing_file = _missing_remote_file_error()
+    if missing_file is not None:
+        import requests
+
+        download = huggingface_sb3.load_from_hub
+
+        def load_from_hub(repo_id: str, filename: str) -> str:
+            try:
+                return str(download(repo_id, filename))
+            except missing_file as error:
+                raise requests.exceptions.HTTPError(f"{filename} is not in {repo_id}: {error}") from error
+
+        patches.append((huggingface_sb3, "load_from_hub", download))
+        huggingface_sb3.load_from_hub = load_from_hub
+    try:
+        yield
+    finally:
+        for module, name, before in reversed(patches):
+            if before is _MISSING:
+                delattr(module, name)
+            else:
+                setattr(module, name, before)
+
+
+def _missing_remote_file_error() -> type[Exception] | None:
+    """huggingface_hub's error for a file a repository lacks, if it is not ``requests``' ``HTTPError`` (hub >= 1.0)."""
+    try:
+        import requests
+        from huggingface_hub import errors
+    except ImportError:
+        return None
+    error = getattr(errors, "RemoteEntryNotFoundError", None) or getattr(errors, "EntryNotFoundError", None)
+    if not (isinstance(error, type) and issubclass(error, Exception)) or issubclass(error, requests.exceptions.HTTPError):
+        return None
+    return error
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """
-    ``python -m sb3_vbppe.zoo [train|enjoy] <rl_zoo3 arguments>``: register the algorithms (:func:`register`) and run
-    rl_zoo3's ``train`` (default) or ``enjoy``; ``train`` of ``vbppe``/``ephe_rw`` without ``-conf`` reads the shipped
-    file (:func:`packaged_config_algo`, :func:`hyperparams_file`). ``sys.argv`` is restored afterwards.
+    ``python -m sb3_vbppe.zoo [train|enjoy|record_video|push_to_hub|load_from_hub] <rl_zoo3 arguments>``: register the
+    algorithms (:func:`register`) and run rl_zoo3's ``train`` (default) or ``enjoy``, or the module
+    ``rl_zoo3.<command>`` as ``__main__`` for the others (:data:`SCRIPT_COMMANDS`; the Hub scripts inside
+    :func:`hub_compatibility`); ``train`` of ``vbppe``/``ephe_rw`` without ``-conf`` reads the shipped file
+    (:func:`packaged_config_algo`, :func:`hyperparams_file`). ``sys.argv`` is restored afterwards.
 
     :param argv: the arguments (default: ``sys.argv[1:]``)
     """
@@ -175,6 +263,11 @@ def main(argv: Sequence[str] | None = None) -> None:
                 from rl_zoo3.enjoy import enjoy
 
                 enjoy()
+            elif command in SCRIPT_COMMANDS:
+                if command != "record_video":
+                    stack.enter_context(hub_compatibility())
+                # As `python -m rl_zoo3.<command>`, but in this process (the registered tables) and with our argv[0]
+                runpy.run_module(f"rl_zoo3.{command}", run_name="__main__")
             else:
                 from rl_zoo3.train import train
 

@@ -1,4 +1,4 @@
-"""``python -m sb3_vbppe.zoo [train|enjoy] <rl_zoo3 arguments>`` (see :mod:`sb3_vbppe.zoo`)."""
+"""``python -m sb3_vbppe.zoo [<command>] <rl_zoo3 arguments>``, the commands of :data:`sb3_vbppe.zoo.COMMANDS`."""
 
 from sb3_vbppe.zoo import main
 
