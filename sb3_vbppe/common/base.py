@@ -594,6 +594,43 @@ class ParameterExplorationAlgorithm(BaseAlgorithm):
                 f"finite (e.g. clip them in a wrapper) before training on."
             )
 
+    # --- warm start -----------------------------------------------------------------------------------------------
+
+    def warm_start(self, source: ParameterExplorationAlgorithm | ParameterPolicy | np.ndarray | th.Tensor) -> None:
+        """
+        Start the search from given weights: the search distribution's location becomes ``source``'s flat parameter
+        vector (a trained model's location, a policy's mean parameters, or an array of ``D`` weights) and its scale
+        stays as it is (``init_std`` for a new model), so the next iteration samples around those weights. The acting
+        ensemble is redrawn around them as :meth:`set_ensemble_size` draws it (the training stream does not advance).
+        Call it before :meth:`learn`; a model that has trained keeps its iteration count and reward-model state.
+
+        :param source: a VBPPE / EPHE-RW model (its search distribution's location, float64), a
+            :class:`~sb3_vbppe.common.policies.ParameterPolicy` (its mean parameters, float32) or ``D`` weights
+        :raises TypeError: for another kind of ``source``
+        :raises ValueError: if the weights are not ``D`` finite numbers or a policy's architecture differs
+        """
+        if isinstance(source, ParameterExplorationAlgorithm):
+            weights = source.search_distribution.loc.numpy()
+        elif isinstance(source, ParameterPolicy):
+            weights = source.mean_params.detach().cpu().numpy()
+        elif isinstance(source, (np.ndarray, th.Tensor)):
+            weights = source.detach().cpu().numpy() if isinstance(source, th.Tensor) else source
+        else:
+            raise TypeError(
+                f"source must be a VBPPE / EPHERW model, a ParameterPolicy or an array of weights, got {type(source).__name__}"
+            )
+        weights = np.asarray(weights, dtype=np.float64)
+        n_params = self.policy.n_params
+        if weights.shape != (n_params,):
+            raise ValueError(
+                f"source has {weights.shape} weights where this model's policy has ({n_params},): the same policy class, "
+                "spaces and net_arch are needed"
+            )
+        if not np.all(np.isfinite(weights)):
+            raise ValueError("source's weights must be finite")
+        self.search_distribution.set_location_scale(weights, self.search_distribution.coordinate_scale.numpy())
+        self.set_ensemble_size(self.ensemble_size)  # the mean and a new acting ensemble around the new location
+
     # --- acting ensemble ------------------------------------------------------------------------------------------
 
     def set_ensemble_size(self, ensemble_size: int) -> None:
