@@ -21,6 +21,7 @@ copyright = "2026, sb3-vbppe developers"
 extensions = [
     "myst_parser",
     "sphinx.ext.autodoc",
+    "sphinx.ext.autosummary",
     "sphinx.ext.viewcode",
     "sphinx_autodoc_typehints",
 ]
