@@ -5,11 +5,12 @@ for bit as it was.
 :func:`record` runs each case of :data:`CASES` through the public API only (construction, ``learn``, the state dicts),
 so the same file records on an old commit and replays on a new one::
 
-    python -m tests.recorded_runs --out tests/data/recorded_runs.npz   # on the commit before the change
+    python -m tests.recorded_runs --out tests/data/recorded_runs_<commit>.npz   # on the commit before the change
 
-The file carries a fingerprint of the machine (processor flags, numpy and torch versions): float32 rounding differs
+Each file carries a fingerprint of the machine (processor flags, numpy and torch versions): float32 rounding differs
 between processors, so runs repeat bit for bit only on the machine that recorded them (docs/guide/reproducibility.md).
-``tests/test_recorded_runs.py`` compares bit for bit where the fingerprint matches and says why it skips elsewhere.
+``tests/test_recorded_runs.py`` replays the recording whose fingerprint matches this machine (:data:`RECORDINGS`) and
+says why it skips where none does.
 """
 
 from __future__ import annotations
