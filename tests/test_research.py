@@ -158,3 +158,10 @@ def test_action_kernel_prototype_reads_actions_on_fixed_states():
     assert features.shape == (3, 8) and np.all(np.abs(features) <= 1.0)
     assert np.array_equal(regression.states, pendulum_states(8))
     assert model.last_iteration is not None and model.last_iteration.reward_fallback is None  # the regression's own fit
+
+
+def test_step_control_probe_cost_smoke(capsys):
+    from benchmarks.research.step_control_probe import cost
+
+    cost(repeats=3)
+    assert capsys.readouterr().out.count("us per step") == 4
