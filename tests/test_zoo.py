@@ -50,6 +50,8 @@ MUJOCO_ENTRIES = {
     "HalfCheetah-v5",
     "Walker2d-v5",
 }
+#: The entries that need the `box2d` extra
+BOX2D_ENTRIES = {"LunarLander-v3", "LunarLanderContinuous-v3", "BipedalWalker-v3"}
 ALGOS = ["vbppe", "ephe_rw"]
 TINY = {
     "Pendulum-v1": {
@@ -408,6 +410,8 @@ def test_shipped_hyperparameters_construct():
         for env_id in entries:
             if env_id in MUJOCO_ENTRIES and importlib.util.find_spec("mujoco") is None:
                 continue  # the `mujoco` extra is not installed
+            if env_id in BOX2D_ENTRIES and importlib.util.find_spec("Box2D") is None:
+                continue  # the `box2d` extra is not installed
             params = load_entry(algo, env_id)
             n_envs = params.pop("n_envs")
             params.pop("n_timesteps")
@@ -435,8 +439,8 @@ def test_load_entry_reads_the_shipped_file():
 def test_load_entry_errors():
     with pytest.raises(ValueError, match=r"algo must be one of \['ephe_rw', 'vbppe'\], got 'ppo'"):
         load_entry("ppo", "Pendulum-v1")
-    with pytest.raises(ValueError, match=r"env_id 'CartPole-v1' has no entry in vbppe.yml; the entries are \[.*'Pendulum-v1'"):
-        load_entry("vbppe", "CartPole-v1")
+    with pytest.raises(ValueError, match=r"env_id 'Taxi-v3' has no entry in vbppe.yml; the entries are \[.*'Pendulum-v1'"):
+        load_entry("vbppe", "Taxi-v3")
 
 
 # --- record_video, push_to_hub, load_from_hub -------------------------------------------------------------------------

@@ -1,9 +1,11 @@
 """
-Two side measurements of ``results/step_control.md``: the step control's cost per iteration, and CSA's width factor
-and path length over one Pendulum run.
+Side measurements of ``results/step_control.md``: the step control's cost per iteration, CSA's width factor and
+path length over one Pendulum run, and the MuJoCo ablation's traces (read from the runs' trace columns).
 
     python -m benchmarks.research.step_control_probe cost
     python -m benchmarks.research.step_control_probe trace --variant vbppe_pooled_noise_j52_csa_d4 --seed 0
+    python -m benchmarks.research.step_control_probe mujoco-traces benchmarks/results/mujoco_issue33 \
+        benchmarks/results/mujoco_issue23 --tasks Hopper-v5 Walker2d-v5
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import argparse
 import timeit
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 
@@ -58,15 +61,69 @@ def trace(variant: str, seed: int, budget: int) -> None:
     print(f"path length over the run: {table[:, 2].min():.3f} to {table[:, 2].max():.3f}")
 
 
+#: The fractions of a run's budget at which :func:`mujoco_traces` reads the traces
+TRACE_MARKS = (0.1, 0.33, 0.67, 1.0)
+
+
+def mujoco_traces(folders: list[Path], tasks: list[str]) -> str:
+    """
+    Per (variant, task) of the MuJoCo runs in ``folders`` (the first folder holding a variant's runs of a task wins):
+    the seeds, the median final score, and the medians over seeds of the search distribution's entropy per weight and
+    of CSA's width factor and path length at :data:`TRACE_MARKS` of the run (runs made before 0.3.0 have no traces).
+    """
+    import csv
+    import io
+
+    from benchmarks.mujoco import ALGOS, run_files
+
+    runs: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
+    for folder in folders:
+        found: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
+        for name, text in sorted(run_files(folder).items()):
+            algo = name.removesuffix(".csv").rpartition("_seed")[0]
+            for task in tasks:
+                if algo.endswith(f"_{task}") and algo.removesuffix(f"_{task}") in ALGOS:
+                    rows = list(csv.DictReader(io.StringIO(text)))
+                    columns = rows[0].keys()
+                    data = {c: np.array([float(r[c]) if r[c] not in ("", None) else np.nan for r in rows]) for c in columns}
+                    found.setdefault((algo.removesuffix(f"_{task}"), task), []).append(data)
+        for key, seeds in found.items():
+            runs.setdefault(key, seeds)
+    header = "| variant | task | seeds | final (median) | " + " | ".join(
+        f"entropy / factor / path at {m:.0%}" for m in TRACE_MARKS
+    )
+    lines = [header + " |", "|---|---|---:|---:|" + "---:|" * len(TRACE_MARKS)]
+    for (algo, task), seeds in sorted(runs.items(), key=lambda item: (item[0][1], item[0][0])):
+        cells = []
+        for mark in TRACE_MARKS:
+            values = []
+            for column in ("entropy_per_param", "step_global_factor", "step_path_length"):
+                at = []
+                for d in seeds:
+                    if column not in d:
+                        continue
+                    i = min(int(np.searchsorted(d["timesteps"], mark * d["timesteps"][-1])), len(d["timesteps"]) - 1)
+                    at.append(d[column][i])
+                values.append(f"{np.nanmedian(at):.2f}" if at and not np.isnan(at).all() else "-")
+            cells.append(" / ".join(values))
+        final = np.median([d["eval_return"][-1] for d in seeds])
+        lines.append(f"| {algo} | {task} | {len(seeds)} | {final:.0f} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("what", choices=["cost", "trace"])
+    parser.add_argument("what", choices=["cost", "trace", "mujoco-traces"])
+    parser.add_argument("folders", nargs="*", type=Path, help="mujoco-traces: the MuJoCo results folders to read")
+    parser.add_argument("--tasks", nargs="*", default=["Hopper-v5", "Walker2d-v5"])
     parser.add_argument("--variant", default="vbppe_pooled_noise_j52_csa_d4")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--budget", type=int, default=2_000_000)
     args = parser.parse_args()
     if args.what == "cost":
         cost()
+    elif args.what == "mujoco-traces":
+        print(mujoco_traces(args.folders, args.tasks))
     else:
         trace(args.variant, args.seed, args.budget)
 

@@ -16,18 +16,6 @@ Pendulum-v1:
   eq6_scale: 'results'
   policy_kwargs: "dict(net_arch=[40, 40], activation_fn=nn.Tanh)"
 
-# Tried, seed 0 (benchmarks/results/zoo.md)
-MountainCarContinuous-v0:
-  n_envs: 16
-  n_timesteps: !!float 2e6
-  policy: 'MlpPolicy'
-  population_size: 16
-  n_eval_episodes: 4
-  kl_bound: 0.5
-  ess_fraction: 0.5
-  init_std: 0.5
-  policy_kwargs: "dict(net_arch=[16], activation_fn=nn.Tanh)"
-
 # MuJoCo (pip install -e ".[zoo,mujoco]"); tried, seed 0 (benchmarks/results/zoo.md).
 # InvertedPendulum's episodes end early on failure, so their lengths vary.
 InvertedPendulum-v5:
@@ -111,3 +99,101 @@ Walker2d-v5:
   init_std: 0.25
   normalize_observations: True
   alive_bonus_offset: -1  # as the RL Zoo's ARS entry: cancels the alive bonus of 1 per step in the fitness
+
+# Classic control and Box2D at the RL Zoo's ARS budgets, for benchmarks/zoo_table.py (issue 32; Box2D:
+# pip install -e ".[box2d]"). Hand-set, one setting for all: ARS's linear policy with observation normalisation
+# inside the policy, J = 16 candidates of one episode each scored by their own return (SampleMean(): these tasks'
+# returns vary little between episodes of one policy next to the spread between candidates), n_envs = J.
+# Measured on the tuning seeds 100-104 before the evaluation (benchmarks/results/zoo_table.md, appendix).
+# Discrete actions (CartPole, Acrobot, MountainCar, LunarLander): the argmax of the network's outputs, the
+# ensemble's majority vote (docs/algorithm.md, "Discrete actions"). MountainCarContinuous-v0 had a 2e6-step MLP entry
+# (benchmarks/results/zoo.md: 95.2 with seed 0, solved only after 8e5 steps); it now has the zoo's ARS budget.
+# CartPole-v1: TUNED, trial 11 of the study vbppe_cartpole_5seeds (benchmarks/results/tuning/README.md):
+# python -m benchmarks.tune, 21 trials of the zoo's 5e4 steps on each of seeds 100-104, TPE over the search space of
+# sb3_vbppe/zoo/samplers.py; 500.0 on all 5 seeds (the simplest of the five trials that scored 500 on every seed:
+# linear, one episode per candidate, no step control), against 479.9 (399.5, 500, 500, 500, 500 in 10 episodes)
+# for the hand-set entry it replaces (J = 8, KL 0.5, ESS 0.5), scored in the same study (--enqueue-entry).
+CartPole-v1:
+  n_envs: 23
+  n_timesteps: !!float 5e4
+  policy: 'LinearPolicy'
+  population_size: 23
+  n_eval_episodes: 1
+  kl_bound: 0.5534
+  ess_fraction: 0.3459
+  init_std: 1.0583
+  reward_model: 'SampleMean()'
+  normalize_observations: True
+
+Acrobot-v1:
+  n_envs: 16
+  n_timesteps: !!float 5e5
+  policy: 'LinearPolicy'
+  population_size: 16
+  n_eval_episodes: 1
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 1.0
+  reward_model: 'SampleMean()'
+  normalize_observations: True
+
+MountainCar-v0:
+  n_envs: 16
+  n_timesteps: !!float 5e5
+  policy: 'LinearPolicy'
+  population_size: 16
+  n_eval_episodes: 1
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 1.0
+  reward_model: 'SampleMean()'
+  normalize_observations: True
+
+MountainCarContinuous-v0:
+  n_envs: 16
+  n_timesteps: !!float 5e5
+  policy: 'LinearPolicy'
+  population_size: 16
+  n_eval_episodes: 1
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 1.0
+  reward_model: 'SampleMean()'
+  normalize_observations: True
+
+LunarLander-v3:
+  n_envs: 16
+  n_timesteps: !!float 2e6
+  policy: 'LinearPolicy'
+  population_size: 16
+  n_eval_episodes: 1
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 1.0
+  reward_model: 'SampleMean()'
+  normalize_observations: True
+
+LunarLanderContinuous-v3:
+  n_envs: 16
+  n_timesteps: !!float 2e6
+  policy: 'LinearPolicy'
+  population_size: 16
+  n_eval_episodes: 1
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 1.0
+  reward_model: 'SampleMean()'
+  normalize_observations: True
+
+# BipedalWalker-v3 at 1e6 steps for every algorithm (the zoo's ARS entry trains 1e8 steps: about 8 h per run here).
+BipedalWalker-v3:
+  n_envs: 16
+  n_timesteps: !!float 1e6
+  policy: 'LinearPolicy'
+  population_size: 16
+  n_eval_episodes: 1
+  kl_bound: 0.5
+  ess_fraction: 0.5
+  init_std: 1.0
+  reward_model: 'SampleMean()'
+  normalize_observations: True
