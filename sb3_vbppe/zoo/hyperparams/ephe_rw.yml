@@ -98,10 +98,10 @@ Walker2d-v5:
   alive_bonus_offset: -1  # as the RL Zoo's ARS entry: cancels the alive bonus of 1 per step in the fitness
 
 # Classic control and Box2D at the RL Zoo's ARS budgets, for benchmarks/zoo_table.py (issue 32; Box2D:
-# pip install -e ".[box2d]"). Hand-set, one setting for all: ARS's linear policy with observation normalisation
-# inside the policy, J = 16 candidates of one episode each
-# (K = 1: the returns of one policy vary little next to the spread between candidates), n_envs = J.
-# Measured on the tuning seeds 100-104 before the evaluation (benchmarks/results/zoo_table.md, appendix).
+# pip install -e ".[box2d]"). TUNED where the comment says so (CartPole-v1: benchmarks.tune on the tuning
+# seeds 100-104, benchmarks/results/tuning/README.md); the others hand-set, one setting for all: ARS's linear policy
+# with observation normalisation inside the policy, J = 16 candidates of one episode each (K = 1: the returns of one policy vary
+# little next to the spread between candidates), n_envs = J. The tuning seeds' runs: benchmarks/results/zoo_table_tuning.
 # Discrete actions (CartPole, Acrobot, MountainCar, LunarLander): the argmax of the network's outputs, the
 # ensemble's majority vote (docs/algorithm.md, "Discrete actions"). MountainCarContinuous-v0 had a 2e6-step MLP entry
 # (benchmarks/results/zoo.md: 95.2 with seed 0, solved only after 8e5 steps); it now has the zoo's ARS budget.

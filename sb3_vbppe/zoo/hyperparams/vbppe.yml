@@ -101,10 +101,10 @@ Walker2d-v5:
   alive_bonus_offset: -1  # as the RL Zoo's ARS entry: cancels the alive bonus of 1 per step in the fitness
 
 # Classic control and Box2D at the RL Zoo's ARS budgets, for benchmarks/zoo_table.py (issue 32; Box2D:
-# pip install -e ".[box2d]"). Hand-set, one setting for all: ARS's linear policy with observation normalisation
-# inside the policy, J = 16 candidates of one episode each scored by their own return (SampleMean(): these tasks'
-# returns vary little between episodes of one policy next to the spread between candidates), n_envs = J.
-# Measured on the tuning seeds 100-104 before the evaluation (benchmarks/results/zoo_table.md, appendix).
+# pip install -e ".[box2d]"). TUNED where the comment says so (CartPole-v1, MountainCar-v0 and MountainCarContinuous-v0: benchmarks.tune on the tuning
+# seeds 100-104, benchmarks/results/tuning/README.md); the others hand-set, one setting for all: ARS's linear policy
+# with observation normalisation inside the policy, J = 16 candidates of one episode each scored by their own return (SampleMean(): these tasks' returns vary
+# little between episodes of one policy next to the spread between candidates), n_envs = J. The tuning seeds' runs: benchmarks/results/zoo_table_tuning.
 # Discrete actions (CartPole, Acrobot, MountainCar, LunarLander): the argmax of the network's outputs, the
 # ensemble's majority vote (docs/algorithm.md, "Discrete actions"). MountainCarContinuous-v0 had a 2e6-step MLP entry
 # (benchmarks/results/zoo.md: 95.2 with seed 0, solved only after 8e5 steps); it now has the zoo's ARS budget.
@@ -137,29 +137,42 @@ Acrobot-v1:
   reward_model: 'SampleMean()'
   normalize_observations: True
 
+# MountainCar-v0: TUNED, trial 14 of the study vbppe_mountaincar_5seeds (benchmarks/results/tuning/README.md):
+# python -m benchmarks.tune, 16 trials of the zoo's 5e5 steps on each of seeds 100-104, TPE over the search space of
+# sb3_vbppe/zoo/samplers.py; mean -105.0 (-112.0, -108.4, -98.7, -99.6, -106.5), against -123.4 for the hand-set
+# entry it replaces (linear, normalised, J = 16, one episode, SampleMean(), KL 0.5, ESS 0.5), scored in the same study
+# (--enqueue-entry).
 MountainCar-v0:
   n_envs: 16
   n_timesteps: !!float 5e5
-  policy: 'LinearPolicy'
-  population_size: 16
-  n_eval_episodes: 1
-  kl_bound: 0.5
-  ess_fraction: 0.5
-  init_std: 1.0
-  reward_model: 'SampleMean()'
+  policy: 'MlpPolicy'
+  population_size: 25
+  n_eval_episodes: 6
+  kl_bound: 1.3648
+  ess_fraction: 0.1529
+  init_std: 1.5182
+  reward_model: 'PooledNoise(pool=5, scale=0.01006)'
+  step_control: 'CumulativeStepSize(damping_factor=5.2282)'
   normalize_observations: True
+  policy_kwargs: "dict(net_arch=[40, 40], activation_fn=nn.Tanh)"
 
+# MountainCarContinuous-v0: TUNED, trial 13 of the study vbppe_mcc_5seeds (benchmarks/results/tuning/README.md):
+# python -m benchmarks.tune, 16 trials of the zoo's 5e5 steps on each of seeds 100-104; mean 97.0 (97.1, 98.1, 97.2,
+# 96.7, 95.8), against 93.4 for the hand-set entry it replaces (linear, normalised, J = 16, one episode, SampleMean(),
+# KL 0.5, ESS 0.5, init_std 1), scored in the same study (--enqueue-entry).
 MountainCarContinuous-v0:
   n_envs: 16
   n_timesteps: !!float 5e5
-  policy: 'LinearPolicy'
-  population_size: 16
-  n_eval_episodes: 1
-  kl_bound: 0.5
-  ess_fraction: 0.5
-  init_std: 1.0
-  reward_model: 'SampleMean()'
+  policy: 'MlpPolicy'
+  population_size: 26
+  n_eval_episodes: 7
+  kl_bound: 1.2206
+  ess_fraction: 0.1177
+  init_std: 0.8259
+  mirrored_sampling: True
+  step_control: 'CumulativeStepSize(damping_factor=1.8445)'
   normalize_observations: True
+  policy_kwargs: "dict(net_arch=[16], activation_fn=nn.Tanh)"
 
 LunarLander-v3:
   n_envs: 16
