@@ -103,6 +103,8 @@ def _unsmoothed(episodes: int, reward_model: str, **extra: Any) -> tuple[str, di
 #: ``vbppe_csa`` / ``vbppe_csa_d4`` / ``vbppe_clipup`` / ``ephe_rw_csa`` (issue 33): the packaged entry with a step
 #: control after the update (:mod:`sb3_vbppe.common.step_control`): cumulative step-size adaptation with Hansen's
 #: damping or four times it, or ClipUp with a largest step of 0.3 (about ARS's Hopper step, ``mujoco_issue23.md``).
+#: ``vbppe_csa_d4_offset``: ``vbppe_csa_d4`` with ARS's ``alive_bonus_offset=-1`` on every task (the Walker2d entry has it
+#: already): the ~1,000 that a standing Hopper earns is its alive bonus, which the offset cancels in the fitness.
 #: The zoo's ARS Hopper entry's ``delta_std``: the width of its perturbations of the linear policy.
 ARS_START_STD = 0.025
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -120,6 +122,7 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "vbppe_csa_d4": ("vbppe", dict(step_control="CumulativeStepSize(damping_factor=4.0)")),
     "vbppe_clipup": ("vbppe", dict(step_control="ClipUpStep(max_speed=0.3)")),
     "ephe_rw_csa": ("ephe_rw", dict(step_control="CumulativeStepSize()")),
+    "vbppe_csa_d4_offset": ("vbppe", dict(step_control="CumulativeStepSize(damping_factor=4.0)", alive_bonus_offset=-1.0)),
 }
 ALGOS = ("vbppe", "ephe_rw", "ars", "sepcma", *VARIANTS)
 SEEDS = 5

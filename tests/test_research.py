@@ -1,6 +1,7 @@
 """The research probes of ``benchmarks/research/`` run and report what they promise (tiny budgets)."""
 
 import ast
+import csv
 import os
 import re
 import subprocess
@@ -165,3 +166,32 @@ def test_step_control_probe_cost_smoke(capsys):
 
     cost(repeats=3)
     assert capsys.readouterr().out.count("us per step") == 4
+
+
+def test_step_control_probe_mujoco_traces_reads_the_run_files(tmp_path):
+    """The ablation table: per variant and task, the median final score and the traces' medians at the marks."""
+    from benchmarks.mujoco import COLUMNS, TRACE_COLUMNS
+    from benchmarks.research.step_control_probe import mujoco_traces
+
+    first, second = tmp_path / "a", tmp_path / "b"
+    for folder, algo, factors in ((first, "vbppe_csa_d4", (1.0, 2.0)), (second, "vbppe_csa_d4", (9.0, 9.0)), (second, "vbppe", None)):
+        for seed, final in ((0, 100.0), (1, 300.0)):
+            rows = []
+            for i, steps in enumerate((0, 500_000, 1_000_000)):
+                row = dict.fromkeys(COLUMNS + TRACE_COLUMNS, "")
+                row.update(timesteps=steps, eval_return=final if i == 2 else 0.0, entropy_per_param=-0.5 * i)
+                if factors is not None:
+                    row.update(step_global_factor=factors[seed] * (1 + i), step_path_length=1.0)
+                rows.append(row)
+            path = folder / "runs" / f"{algo}_Hopper-v5_seed{seed}.csv"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(path, "w", newline="") as file:
+                writer = csv.DictWriter(file, fieldnames=COLUMNS + TRACE_COLUMNS)
+                writer.writeheader()
+                writer.writerows(rows)
+    table = mujoco_traces([first, second], ["Hopper-v5"]).splitlines()
+    assert len(table) == 4  # header, rule, vbppe (from the second folder), vbppe_csa_d4 (from the first: it wins)
+    vbppe, csa = table[2], table[3]
+    assert vbppe.startswith("| vbppe | Hopper-v5 | 2 | 200 |") and "- / -" in vbppe
+    # at 100%: entropy -1.0, factor median of 3.0 and 6.0, path 1.0
+    assert csa.startswith("| vbppe_csa_d4 | Hopper-v5 | 2 | 200 |") and csa.endswith("-1.00 / 4.50 / 1.00 |")
