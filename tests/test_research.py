@@ -174,7 +174,8 @@ def test_step_control_probe_mujoco_traces_reads_the_run_files(tmp_path):
     from benchmarks.research.step_control_probe import mujoco_traces
 
     first, second = tmp_path / "a", tmp_path / "b"
-    for folder, algo, factors in ((first, "vbppe_csa_d4", (1.0, 2.0)), (second, "vbppe_csa_d4", (9.0, 9.0)), (second, "vbppe", None)):
+    cases = ((first, "vbppe_csa_d4", (1.0, 2.0)), (second, "vbppe_csa_d4", (9.0, 9.0)), (second, "vbppe", None))
+    for folder, algo, factors in cases:
         for seed, final in ((0, 100.0), (1, 300.0)):
             rows = []
             for i, steps in enumerate((0, 500_000, 1_000_000)):
