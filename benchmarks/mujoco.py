@@ -105,6 +105,8 @@ def _unsmoothed(episodes: int, reward_model: str, **extra: Any) -> tuple[str, di
 #: damping or four times it, or ClipUp with a largest step of 0.3 (about ARS's Hopper step, ``mujoco_issue23.md``).
 #: ``vbppe_csa_d4_offset``: ``vbppe_csa_d4`` with ARS's ``alive_bonus_offset=-1`` on every task (the Walker2d entry has it
 #: already): the ~1,000 that a standing Hopper earns is its alive bonus, which the offset cancels in the fitness.
+#: ``vbppe_csa_sep``: CSA with Hansen's damping and the width's variance moved 10% of the way to eq. (6)'s each iteration
+#: (``scale_rate=0.1``, sep-CMA-ES's rank-mu rate for the linear policies' D = 36-108 at an ESS of 8).
 #: The zoo's ARS Hopper entry's ``delta_std``: the width of its perturbations of the linear policy.
 ARS_START_STD = 0.025
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -123,6 +125,7 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "vbppe_clipup": ("vbppe", dict(step_control="ClipUpStep(max_speed=0.3)")),
     "ephe_rw_csa": ("ephe_rw", dict(step_control="CumulativeStepSize()")),
     "vbppe_csa_d4_offset": ("vbppe", dict(step_control="CumulativeStepSize(damping_factor=4.0)", alive_bonus_offset=-1.0)),
+    "vbppe_csa_sep": ("vbppe", dict(step_control="CumulativeStepSize(scale_rate=0.1)")),
 }
 ALGOS = ("vbppe", "ephe_rw", "ars", "sepcma", *VARIANTS)
 SEEDS = 5

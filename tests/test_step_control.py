@@ -17,6 +17,7 @@ from sb3_vbppe.common.step_control import (
     ClipUpStep,
     CumulativeStepSize,
     StepInput,
+    blended_scale,
     clipup_velocity,
     csa_constants,
     csa_log_factor,
@@ -25,12 +26,18 @@ from sb3_vbppe.common.step_control import (
     expected_norm_of_standard_normal,
     parse_step_control,
     sample_std_factor,
+    sep_cma_scale_rate,
 )
 from sb3_vbppe.envs import make_vec_pendulum
 from sb3_vbppe.vbppe import SampleMean
 from tests._helpers import ITER, assert_same_state, assert_unchanged, make, search_state
 
-CONTROLS = [CumulativeStepSize(), CumulativeStepSize(damping_factor=2.0), ClipUpStep(max_speed=0.5)]
+CONTROLS = [
+    CumulativeStepSize(),
+    CumulativeStepSize(damping_factor=2.0),
+    CumulativeStepSize(scale_rate=0.2),
+    ClipUpStep(max_speed=0.5),
+]
 
 
 def step_state(model) -> dict[str, th.Tensor]:
@@ -125,6 +132,34 @@ def test_clipup_moves_by_its_velocity_and_keeps_eq6s_scale():
     assert np.allclose(new_loc, [0.5, 0.0]) and np.allclose(new_scale, 0.5) and diagnostics["speed"] == pytest.approx(0.5)
 
 
+def test_the_scale_rate_moves_the_variance_that_fraction_of_the_way():
+    old, new = np.array([1.0, 2.0, 0.5]), np.array([0.5, 2.0, 1.5])
+    assert np.allclose(blended_scale(old, new, 0.25) ** 2, 0.75 * old**2 + 0.25 * new**2)
+    assert np.array_equal(blended_scale(old, new, 1.0), new)
+    # In a step: eq. (6)'s location, the blended scale times CSA's factor (the same factor as at scale_rate 1)
+    rng = np.random.default_rng(0)
+    update = StepInput(np.zeros(3), old, math.inf, 0.3 * rng.standard_normal(3), new, np.full(8, 1 / 8))
+    full, slow = CumulativeStepSize(), CumulativeStepSize(scale_rate=0.25)
+    for control in (full, slow):
+        control.bind(3, 8, math.inf)
+    loc_full, scale_full, _ = full.step(update)
+    loc_slow, scale_slow, _ = slow.step(update)
+    assert np.array_equal(loc_full, loc_slow) and np.allclose(scale_slow / scale_full, blended_scale(old, new, 0.25) / new)
+
+
+def test_sep_cma_scale_rate_against_the_closed_form_and_pycma():
+    # (D + 2) / 3 * 2 (mu - 2 + 1 / mu) / ((D + 2)**2 + mu) at D = 36, mu = 8
+    assert sep_cma_scale_rate(36, 8.0) == pytest.approx(38 / 3 * 2 * 6.125 / (38**2 + 8))
+    assert sep_cma_scale_rate(1, 1.0) <= 1.0
+    cma = pytest.importorskip("cma")
+    for dim, popsize in ((36, 16), (108, 16), (1841, 26)):
+        es = cma.CMAEvolutionStrategy(np.zeros(dim), 0.1, {"CMA_diagonal": True, "popsize": popsize, "verbose": -9})
+        # pycma's constants are its own refinement of the paper's (an offset in the rank-mu rate, another scaling in
+        # large D): 1% of its cmu_sep at D = 36, within 1.5x of it up to D = 1841
+        ratio = sep_cma_scale_rate(dim, es.sp.weights.mueff) / es.sp.cmu_sep
+        assert 1 / 1.5 < ratio < 1.5 and (dim != 36 or ratio == pytest.approx(1.0, rel=0.01)), (dim, ratio)
+
+
 @pytest.mark.parametrize("control", [*CONTROLS, ClipUpStep(max_speed=1.0, step_size=0.2, momentum=0.5)])
 def test_the_spelling_round_trips(control):
     assert parse_step_control(repr(control)) == control
@@ -135,6 +170,9 @@ def test_the_spelling_round_trips(control):
     [
         (lambda: CumulativeStepSize(damping_factor=-1.0), "damping_factor"),
         (lambda: CumulativeStepSize(damping_factor=0.0), "damping_factor"),
+        (lambda: CumulativeStepSize(scale_rate=0.0), "scale_rate"),
+        (lambda: CumulativeStepSize(scale_rate=1.5), "scale_rate"),
+        (lambda: CumulativeStepSize(scale_rate=float("nan")), "scale_rate"),
         (lambda: ClipUpStep(max_speed=-0.1), "max_speed"),
         (lambda: ClipUpStep(max_speed=1.0, step_size=0.0), "step_size"),
         (lambda: ClipUpStep(max_speed=1.0, momentum=1.0), "momentum"),

@@ -108,6 +108,27 @@ def csa_log_factor(path_norm: float, dim: int, c_sigma: float, d_sigma: float, p
     return (c_sigma / d_sigma) * (path_norm / math.sqrt(path_variance) / expected_norm_of_standard_normal(dim) - 1.0)
 
 
+def blended_scale(old_scale: np.ndarray, new_scale: np.ndarray, rate: float) -> np.ndarray:
+    """
+    The scale whose variance is ``rate`` of the way from ``old_scale``'s to ``new_scale``'s:
+    ``sqrt((1 - rate) old**2 + rate new**2)`` (sep-CMA-ES's rank-mu update of a diagonal covariance, Ros & Hansen
+    2008, with eq. (6)'s weighted spread as the rank-mu term).
+    """
+    return np.sqrt((1.0 - rate) * old_scale**2 + rate * new_scale**2)
+
+
+def sep_cma_scale_rate(dim: int, mu_eff: float) -> float:
+    """
+    sep-CMA-ES's learning rate of the diagonal covariance (Ros & Hansen 2008): ``(D + 2) / 3`` times CMA-ES's rank-mu
+    rate ``2 (mu_eff - 2 + 1 / mu_eff) / ((D + 2)**2 + mu_eff)`` (Hansen 2016, table 1, ``alpha_mu = 2``), at most 1;
+    a value for :class:`CumulativeStepSize`'s ``scale_rate``.
+    """
+    n = float(check_int("dim", dim, low=1))
+    mu = check_real("mu_eff", mu_eff, low=1.0)
+    c_mu = 2.0 * (mu - 2.0 + 1.0 / mu) / ((n + 2.0) ** 2 + mu)
+    return float(min(1.0, max(0.0, (n + 2.0) / 3.0 * c_mu)))
+
+
 def clipup_velocity(
     velocity: np.ndarray, direction: np.ndarray, step_size: float, momentum: float, max_speed: float
 ) -> np.ndarray:
@@ -202,11 +223,19 @@ class CumulativeStepSize(StepControl):
     ``path_length`` (``||p||`` over its expectation under random selection, about 1 then) and ``step_norm``
     (``||loc' - loc||``).
 
+    ``scale_rate`` below 1 also keeps eq. (6) from refitting the width in full each iteration: the variance moves by
+    that fraction towards eq. (6)'s, ``scale**2 <- (1 - c) old_scale**2 + c new_scale**2`` (before CSA's factor), as
+    sep-CMA-ES's diagonal covariance moves with its rank-mu learning rate (:func:`sep_cma_scale_rate`, about 0.1 for a
+    linear Hopper policy) instead of being re-estimated from one iteration's weighted samples.
+
     :param damping_factor: > 0, multiplies ``d_sigma`` (1: Hansen's; larger: slower changes of the width)
+    :param scale_rate: in (0, 1], the fraction of eq. (6)'s change of the variance taken each iteration (1: all of
+        it, eq. 6's own width)
     """
 
-    def __init__(self, damping_factor: float = 1.0) -> None:
+    def __init__(self, damping_factor: float = 1.0, scale_rate: float = 1.0) -> None:
         self.damping_factor = check_real("damping_factor", damping_factor, low=0.0, low_inclusive=False)
+        self.scale_rate = check_real("scale_rate", scale_rate, 0.0, 1.0, low_inclusive=False)
         self.state: VectorState | None = None
 
     def bind(self, n_params: int, population_size: int, min_df: float) -> None:
@@ -218,7 +247,10 @@ class CumulativeStepSize(StepControl):
         return {} if self.state is None else {"state": self.state}
 
     def _arguments(self) -> dict[str, Any]:
-        return {} if self.damping_factor == 1.0 else {"damping_factor": self.damping_factor}
+        arguments: dict[str, Any] = {} if self.damping_factor == 1.0 else {"damping_factor": self.damping_factor}
+        if self.scale_rate != 1.0:
+            arguments["scale_rate"] = self.scale_rate
+        return arguments
 
     def step(self, update: StepInput) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
         assert self.state is not None, "bind() first"
@@ -239,7 +271,10 @@ class CumulativeStepSize(StepControl):
             "path_length": path_norm / math.sqrt(variance) / expected_norm_of_standard_normal(dim),
             "step_norm": float(np.linalg.norm(update.new_loc - update.old_loc)),
         }
-        return update.new_loc, update.new_scale * math.exp(log_factor), diagnostics
+        scale = update.new_scale
+        if self.scale_rate != 1.0:
+            scale = blended_scale(update.old_scale, update.new_scale, self.scale_rate)
+        return update.new_loc, scale * math.exp(log_factor), diagnostics
 
 
 class ClipUpStep(StepControl):
