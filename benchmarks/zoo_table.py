@@ -22,7 +22,8 @@ classic-control and Box2D tasks the zoo trains ARS on, 5 seeds each, at the zoo'
     calls to ``predict``), so each env's last, unfinished episode is dropped where the zoo drops one.
 
 * **The report** (``table.md`` in the output folder, the figure ``curves.png``; ``zoo_format.md``): per task and
-  algorithm, the IQM and mean over seeds with 95% stratified-bootstrap CIs (rliable) of both scores, the number of
+  algorithm, the IQM and mean over seeds with 95% stratified-bootstrap CIs (rliable) of both scores, the IQM of the
+  project's score at the last evaluation within the budget (:func:`within_budget`), the number of
   seeds at or above the task's target (:data:`TARGETS`), and the zoo's published one-run ARS number
   (:data:`ZOO_PUBLISHED`); the zoo-format rows (``| algo | env_id | mean_reward | std_reward | n_timesteps |
   eval_timesteps | eval_episodes |``, one per run); the MuJoCo rows from ``results/mujoco_issue23`` (the MuJoCo
@@ -265,9 +266,13 @@ def verdict(runs: dict[tuple[str, str], list[dict[str, np.ndarray]]]) -> str:
     """The aims of issue 32, measured: VBPPE's zoo-way IQM against ARS's, and the CartPole and MountainCarContinuous seeds."""
     tasks = [t for t in AIM_TASKS if ("vbppe", t) in runs and ("ars", t) in runs]
     won = [t for t in tasks if iqm(_finals(runs["vbppe", t], "zoo_mean")) >= iqm(_finals(runs["ars", t], "zoo_mean"))]
+    strict = [
+        t for t in tasks if iqm(within_budget(runs["vbppe", t], TASKS[t])) >= iqm(within_budget(runs["ars", t], TASKS[t]))
+    ]
     parts = [
         f"VBPPE's IQM (the zoo's evaluation) is at least ARS's on **{len(won)} of {len(tasks)}** of the six tasks with "
-        f"runs of both ({', '.join(won) or 'none'}; aim: 4 of 6)"
+        f"runs of both ({', '.join(won) or 'none'}; aim: 4 of 6); at the last evaluation within the budget on "
+        f"{len(strict)} of {len(tasks)} ({', '.join(strict) or 'none'})"
     ]
     for task in ("CartPole-v1", "MountainCarContinuous-v0"):
         if ("vbppe", task) in runs:
@@ -278,6 +283,15 @@ def verdict(runs: dict[tuple[str, str], list[dict[str, np.ndarray]]]) -> str:
 
 def _finals(seeds: list[dict[str, np.ndarray]], column: str) -> np.ndarray:
     return np.array([d[column][-1] for d in seeds], dtype=float)
+
+
+def within_budget(seeds: list[dict[str, np.ndarray]], budget: int) -> np.ndarray:
+    """
+    Each run's project-way score at its last evaluation within ``budget`` env steps: a run ends with the iteration
+    that crosses the budget, so its final score can use more steps than the budget (up to one iteration's worth);
+    this one never does.
+    """
+    return np.array([d["eval_return"][d["timesteps"] <= budget][-1] for d in seeds], dtype=float)
 
 
 def mujoco_rows(folder: Path = MUJOCO_RESULTS, reps: int = BOOTSTRAP_REPS) -> list[str]:
@@ -298,7 +312,7 @@ def mujoco_rows(folder: Path = MUJOCO_RESULTS, reps: int = BOOTSTRAP_REPS) -> li
             published = mujoco.ZOO_ARS_REPORTED.get(task) if algo == "ars" else None
             lines.append(
                 f"| {task} | {mujoco.TASKS[task]:.0e} | {algo} | {len(seeds)} | - | {q:.1f} [{ql:.1f}, {qh:.1f}] | "
-                f"{m:.1f} [{ml:.1f}, {mh:.1f}] | - | {'-' if published is None else f'{published:g}'} |"
+                f"{m:.1f} [{ml:.1f}, {mh:.1f}] | - | - | {'-' if published is None else f'{published:g}'} |"
             )
     return lines
 
@@ -313,8 +327,8 @@ def report(out: Path, reps: int = BOOTSTRAP_REPS, mujoco: Path | None = MUJOCO_R
         verdict(runs),
         "",
         "| task | env steps (median run) | algorithm | seeds | zoo's evaluation: IQM [95% CI] | project's: IQM [95% CI] | "
-        "project's: mean [95% CI] | seeds at target | zoo's ARS (one run) |",
-        "|---|---:|---|---:|---:|---:|---:|---:|---:|",
+        "project's: mean [95% CI] | project's within the budget: IQM | seeds at target | zoo's ARS (one run) |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     zoo_format = [
         "| algo | env_id | seed | mean_reward | std_reward | n_timesteps | eval_timesteps | eval_episodes |",
@@ -334,7 +348,8 @@ def report(out: Path, reps: int = BOOTSTRAP_REPS, mujoco: Path | None = MUJOCO_R
             steps = float(np.median([d["timesteps"][-1] for d in seeds]))
             lines.append(
                 f"| {task} | {steps:.2g} | {algo} | {len(seeds)} | {zq:.1f} [{zl:.1f}, {zh:.1f}] | "
-                f"{q:.1f} [{ql:.1f}, {qh:.1f}] | {m:.1f} [{ml:.1f}, {mh:.1f}] | {at_target} of {len(seeds)} "
+                f"{q:.1f} [{ql:.1f}, {qh:.1f}] | {m:.1f} [{ml:.1f}, {mh:.1f}] | {iqm(within_budget(seeds, TASKS[task])):.1f} | "
+                f"{at_target} of {len(seeds)} "
                 f"(>= {TARGETS[task]:g}) | {'-' if published is None else f'{published[0]:.1f} +/- {published[1]:.1f}'} |"
             )
             for seed, d in enumerate(seeds):

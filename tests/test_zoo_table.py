@@ -118,3 +118,11 @@ def test_bad_arguments_fail_early():
             [sys.executable, "-m", "benchmarks.zoo_table", *bad], cwd=ROOT, capture_output=True, text=True, timeout=60
         )
         assert result.returncode == 2 and "error:" in result.stderr, bad
+
+
+def test_within_budget_takes_the_last_evaluation_at_or_below_it():
+    runs = [
+        dict(timesteps=np.array([0.0, 400.0, 560.0]), eval_return=np.array([1.0, 2.0, 3.0])),
+        dict(timesteps=np.array([0.0, 500.0]), eval_return=np.array([5.0, 6.0])),
+    ]
+    assert zoo_table.within_budget(runs, 500).tolist() == [2.0, 6.0]
