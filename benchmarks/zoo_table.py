@@ -348,7 +348,8 @@ def report(out: Path, reps: int = BOOTSTRAP_REPS, mujoco: Path | None = MUJOCO_R
             steps = float(np.median([d["timesteps"][-1] for d in seeds]))
             lines.append(
                 f"| {task} | {steps:.2g} | {algo} | {len(seeds)} | {zq:.1f} [{zl:.1f}, {zh:.1f}] | "
-                f"{q:.1f} [{ql:.1f}, {qh:.1f}] | {m:.1f} [{ml:.1f}, {mh:.1f}] | {iqm(within_budget(seeds, TASKS[task])):.1f} | "
+                f"{q:.1f} [{ql:.1f}, {qh:.1f}] | {m:.1f} [{ml:.1f}, {mh:.1f}] | "
+                f"{iqm(within_budget(seeds, TASKS[task])):.1f} | "
                 f"{at_target} of {len(seeds)} "
                 f"(>= {TARGETS[task]:g}) | {'-' if published is None else f'{published[0]:.1f} +/- {published[1]:.1f}'} |"
             )
