@@ -103,7 +103,7 @@ Walker2d-v5:
 # with observation normalisation inside the policy, J = 16 candidates of one episode each (K = 1: the returns of one policy vary
 # little next to the spread between candidates), n_envs = J. The tuning seeds' runs: benchmarks/results/zoo_table_tuning.
 # Discrete actions (CartPole, Acrobot, MountainCar, LunarLander): the argmax of the network's outputs, the
-# ensemble's majority vote (docs/algorithm.md, "Discrete actions"). MountainCarContinuous-v0 had a 2e6-step MLP entry
+# ensemble's majority vote (docs/algorithm.md "Acting and measuring"). MountainCarContinuous-v0 had a 2e6-step MLP entry
 # (benchmarks/results/zoo.md: 95.2 with seed 0, solved only after 8e5 steps); it now has the zoo's ARS budget.
 # CartPole-v1: TUNED, trial 15 of the study ephe_rw_cartpole_5seeds (benchmarks/results/tuning/README.md):
 # python -m benchmarks.tune, 20 trials of the zoo's 5e4 steps on each of seeds 100-104, TPE over the search space of

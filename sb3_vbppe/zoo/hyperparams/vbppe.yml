@@ -106,7 +106,7 @@ Walker2d-v5:
 # with observation normalisation inside the policy, J = 16 candidates of one episode each scored by their own return (SampleMean(): these tasks' returns vary
 # little between episodes of one policy next to the spread between candidates), n_envs = J. The tuning seeds' runs: benchmarks/results/zoo_table_tuning.
 # Discrete actions (CartPole, Acrobot, MountainCar, LunarLander): the argmax of the network's outputs, the
-# ensemble's majority vote (docs/algorithm.md, "Discrete actions"). MountainCarContinuous-v0 had a 2e6-step MLP entry
+# ensemble's majority vote (docs/algorithm.md "Acting and measuring"). MountainCarContinuous-v0 had a 2e6-step MLP entry
 # (benchmarks/results/zoo.md: 95.2 with seed 0, solved only after 8e5 steps); it now has the zoo's ARS budget.
 # CartPole-v1: TUNED, trial 11 of the study vbppe_cartpole_5seeds (benchmarks/results/tuning/README.md):
 # python -m benchmarks.tune, 21 trials of the zoo's 5e4 steps on each of seeds 100-104, TPE over the search space of
