@@ -292,3 +292,14 @@ def test_the_spelling_works_as_an_argument_and_on_the_vectorised_pendulum():
     assert model.step_control == CumulativeStepSize()
     model.learn(3 * 8 * 200)
     assert model.last_iteration.step_diagnostics["path_length"] > 0
+
+
+def test_a_csa_object_pickled_before_scale_rate_existed_loads_as_rate_one():
+    """A 0.3.0 file pickles the object's ``__dict__`` without ``scale_rate``: it acts as ``scale_rate=1``."""
+    import pickle
+
+    control = CumulativeStepSize(damping_factor=2.0)
+    del control.__dict__["scale_rate"]  # the attributes a 0.3.0 object had
+    loaded = pickle.loads(pickle.dumps(control))
+    assert loaded.scale_rate == 1.0 and loaded == CumulativeStepSize(damping_factor=2.0)
+    assert repr(loaded) == "CumulativeStepSize(damping_factor=2.0)"

@@ -233,6 +233,9 @@ class CumulativeStepSize(StepControl):
         it, eq. 6's own width)
     """
 
+    #: A class default, so that an object pickled before ``scale_rate`` existed (a file saved by 0.3.0) loads as 1
+    scale_rate: float = 1.0
+
     def __init__(self, damping_factor: float = 1.0, scale_rate: float = 1.0) -> None:
         self.damping_factor = check_real("damping_factor", damping_factor, low=0.0, low_inclusive=False)
         self.scale_rate = check_real("scale_rate", scale_rate, 0.0, 1.0, low_inclusive=False)
