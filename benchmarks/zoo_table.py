@@ -53,7 +53,8 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from benchmarks._runs import archived_files, read_curve, run_all, write_rows
+from benchmarks._runs import read_curve, run_all, write_rows
+from benchmarks.mujoco import run_files
 
 RESULTS = Path(__file__).resolve().parent / "results" / "zoo_table"
 MUJOCO_RESULTS = Path(__file__).resolve().parent / "results" / "mujoco_issue23"
@@ -222,13 +223,6 @@ def run_one(job: tuple[str, str, int, int, int, int, int, Path]) -> str:
         f"{algo} {task} seed {seed}: {time.time() - start:.0f} s, final {rows[-1]['eval_return']:.1f}, "
         f"zoo {zoo_mean:.1f} +/- {zoo_std:.1f} ({zoo_episodes} episodes)"
     )
-
-
-def run_files(out: Path) -> dict[str, str]:
-    """The run files of a results folder by name: ``runs/*.csv`` and those packed in its ``runs.tar.xz``."""
-    texts = {name: data.decode() for name, data in archived_files(out, "runs").items()}
-    texts |= {path.name: path.read_text() for path in (out / "runs").glob("*_seed*.csv")}
-    return texts
 
 
 def load_runs(out: Path) -> dict[tuple[str, str], list[dict[str, np.ndarray]]]:
