@@ -5,7 +5,8 @@ The zoo's ``-optimize`` trains one seed per trial, and on MuJoCo one seed says l
 1360 on its tuning seed scored 293 and 235 on two others, ``results/tuning/README.md``). Here every trial trains the
 packaged entry of ``--env`` with the sampled parameters (:mod:`sb3_vbppe.zoo.samplers`, the same search space as
 ``-optimize``) on each of ``--seeds`` in turn for ``--steps`` env steps, evaluates ``--eval-episodes`` deterministic
-episodes of the ensemble policy at the end (:func:`benchmarks.mujoco.evaluate`), and reports the mean over seeds. The
+episodes of the ensemble policy (:func:`benchmarks.mujoco.evaluate`) as it stood at the last iteration boundary
+within ``--steps`` (``--score``, :data:`SCORES`), and reports the mean over seeds. The
 running mean is reported after each seed, so the median pruner can stop a trial after its first seeds.
 
 The study lives in an Optuna database, so an interrupted search resumes with the same command (a trial cut off
@@ -24,23 +25,72 @@ never pruned, so that the study says whether tuning beat the hand-set entry on t
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+#: What a trial scores: ``within-budget`` (the default since 2026-12-24) evaluates the model as it stood at the last
+#: iteration boundary at or before ``--steps``; ``final`` evaluates it after ``learn(steps)``, whose last iteration
+#: crosses the budget. With few long iterations the two differ: the tuned MountainCarContinuous-v0 entry (iterations
+#: of up to 182 episodes of 999 steps) was chosen on ``final`` and solves the task in 2 of 5 evaluation seeds only in
+#: the iteration that crosses the budget (``results/zoo_table.md``). Studies made before that date scored ``final``.
+SCORES = ("within-budget", "final")
 
 
-def train_and_score(algo: str, env_id: str, params: dict[str, Any], seed: int, steps: int, episodes: int) -> float:
-    """Train the entry of ``env_id`` with ``params`` on ``seed`` for ``steps`` steps; mean return of the ensemble."""
+def train_and_score(
+    algo: str, env_id: str, params: dict[str, Any], seed: int, steps: int, episodes: int, score: str = "within-budget"
+) -> float:
+    """Train the entry of ``env_id`` with ``params`` on ``seed`` for ``steps`` steps; mean return of the ensemble.
+
+    :param score: one of :data:`SCORES`: the model at the last iteration boundary within ``steps``, or after ``learn``.
+    """
+    if score not in SCORES:
+        raise ValueError(f"score must be one of {SCORES}, not {score!r}")
     from benchmarks.mujoco import build, evaluate
 
     model, env = build(algo, env_id, seed, overrides=params)
-    model.learn(steps)
+    snapshot = WithinBudget(steps)
+    model.learn(steps, callback=snapshot if score == "within-budget" else None)
+    if score == "within-budget" and model.num_timesteps > steps:
+        model = snapshot.restore(model, env)
     mean, _ = evaluate(model, env_id, seed, env, episodes=episodes)
     env.close()
     return mean
+
+
+class WithinBudget(BaseCallback):
+    """A callback that keeps the model as it stood at the last iteration start with ``num_timesteps <= budget``.
+
+    The model is saved (``model.save`` to memory) at every iteration start within the budget; :meth:`restore` loads
+    the last such save, so the state is exactly the one that the iteration crossing the budget started from.
+    """
+
+    def __init__(self, budget: int) -> None:
+        super().__init__()
+        self.budget = budget
+        self.saved: io.BytesIO | None = None
+        self.saved_at = -1  # num_timesteps of the last save
+
+    def _on_rollout_start(self) -> None:
+        if self.model.num_timesteps <= self.budget:
+            self.saved = io.BytesIO()
+            self.model.save(self.saved)
+            self.saved_at = self.model.num_timesteps
+
+    def _on_step(self) -> bool:
+        return True
+
+    def restore(self, model: Any, env: Any) -> Any:
+        """The last saved model, loaded with ``env``."""
+        if self.saved is None:
+            raise RuntimeError("no iteration started within the budget")
+        self.saved.seek(0)
+        return type(model).load(self.saved, env=env)
 
 
 def _step_control_params(step_control: Any) -> dict[str, Any]:
@@ -113,6 +163,7 @@ def main() -> None:
     parser.add_argument("--storage", required=True, help="an Optuna storage URL, e.g. sqlite:///study.db")
     parser.add_argument("--study", required=True)
     parser.add_argument("--sampler-seed", type=int, default=100)
+    parser.add_argument("--score", choices=SCORES, default="within-budget", help="see benchmarks.tune.SCORES")
     parser.add_argument("--enqueue-entry", action="store_true", help="add the packaged entry as a trial (not pruned)")
     args = parser.parse_args()
 
@@ -137,7 +188,7 @@ def main() -> None:
         scores = []
         for step, seed in enumerate(args.seeds):
             start = time.time()
-            scores.append(train_and_score(args.algo, args.env, params, seed, args.steps, args.eval_episodes))
+            scores.append(train_and_score(args.algo, args.env, params, seed, args.steps, args.eval_episodes, args.score))
             print(f"trial {trial.number} seed {seed}: {scores[-1]:.1f} ({time.time() - start:.0f} s)", flush=True)
             trial.report(float(np.mean(scores)), step)
             is_entry = trial.user_attrs.get("entry", False)

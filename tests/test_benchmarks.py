@@ -261,6 +261,35 @@ def test_tuning_enqueues_the_packaged_entry(tmp_path):
     assert trials[0].params == entry_params("vbppe", "InvertedDoublePendulum-v5")
 
 
+def test_tuning_scores_the_model_within_the_budget():
+    """``WithinBudget`` restores the model of the last iteration start within the budget: the same parameters as a
+    run of the same seed that stops at that boundary, and other than the final model's."""
+    import torch
+
+    from benchmarks.mujoco import build
+    from benchmarks.tune import WithinBudget, train_and_score
+
+    budget = 5_000  # Pendulum: J = 4 candidates, K = 4 episodes of 200 steps each -> 3,200 steps an iteration
+    overrides = {"population_size": 4, "n_eval_episodes": 4, "n_envs": 4}
+    model, env = build("vbppe", "Pendulum-v1", 3, overrides=overrides)
+    snapshot = WithinBudget(budget)
+    model.learn(budget, callback=snapshot)
+    assert model.num_timesteps > budget and 0 < snapshot.saved_at <= budget
+    restored = snapshot.restore(model, env)
+    assert restored.num_timesteps == snapshot.saved_at
+    short, short_env = build("vbppe", "Pendulum-v1", 3, overrides=overrides)
+    short.learn(snapshot.saved_at)
+    assert short.num_timesteps == snapshot.saved_at
+    restored_state, final_state = restored.policy.state_dict(), model.policy.state_dict()
+    for (name, tensor), short_tensor in zip(restored_state.items(), short.policy.state_dict().values(), strict=True):
+        torch.testing.assert_close(tensor, short_tensor, rtol=0, atol=0, msg=name)
+    assert any(not torch.equal(restored_state[name], final_state[name]) for name in restored_state)
+    with pytest.raises(ValueError, match="score must be one of"):
+        train_and_score("vbppe", "Pendulum-v1", overrides, 3, budget, 1, score="best")
+    env.close()
+    short_env.close()
+
+
 def test_performance_profile_legend_names_each_line():
     """Each legend entry of the performance profile has its own algorithm's line colour (the bands have no entry)."""
     pytest.importorskip("rliable")

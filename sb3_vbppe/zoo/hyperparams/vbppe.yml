@@ -174,10 +174,10 @@ MountainCarContinuous-v0:
   normalize_observations: True
   policy_kwargs: "dict(net_arch=[16], activation_fn=nn.Tanh)"
 
-# LunarLander-v3: PROVISIONAL, trial 7 of the unfinished study vbppe_lunarlander_2seeds
-# (benchmarks/results/tuning/README.md): 8 trials of 1e6 steps on seeds 100 and 101; 133.1 (9.3, 256.8), against
-# -17.2 (-138.9, 104.6) for the hand-set entry it replaces (linear, normalised, J = 16, one episode, SampleMean()),
-# which collapsed on seed 100 at the full 2e6 steps. Two seeds at half the budget: not yet evidence enough.
+# LunarLander-v3: trial 7 of the study vbppe_lunarlander_2seeds (benchmarks/results/tuning/README.md), stopped
+# after 8 trials of 1e6 steps on tuning seeds 100 and 101: 133.1 (9.3, 256.8), against -17.2 (-138.9, 104.6) for
+# the hand-set entry it replaces (linear, normalised, J = 16, one episode, SampleMean()), which collapsed on seed 100
+# at the full 2e6 steps. Two seeds at half the budget: the evaluation seeds (benchmarks/results/zoo_table.md) decide.
 LunarLander-v3:
   n_envs: 16
   n_timesteps: !!float 2e6
@@ -191,16 +191,19 @@ LunarLander-v3:
   mirrored_sampling: True
   normalize_observations: True
 
+# LunarLanderContinuous-v3: LunarLander-v3's tuned entry carried over (the same lander, its engines throttled), not
+# tuned of its own; checked on tuning seeds 100 and 101 before the evaluation seeds (benchmarks/results/zoo_table.md).
 LunarLanderContinuous-v3:
   n_envs: 16
   n_timesteps: !!float 2e6
   policy: 'LinearPolicy'
-  population_size: 16
-  n_eval_episodes: 1
-  kl_bound: 0.5
-  ess_fraction: 0.5
-  init_std: 1.0
+  population_size: 28
+  n_eval_episodes: 5
+  kl_bound: 0.2894
+  ess_fraction: 0.7503
+  init_std: 0.1373
   reward_model: 'SampleMean()'
+  mirrored_sampling: True
   normalize_observations: True
 
 # BipedalWalker-v3 at 1e6 steps for every algorithm (the zoo's ARS entry trains 1e8 steps: about 8 h per run here).
