@@ -22,6 +22,9 @@ MuJoCo locomotion: VBPPE and EPHE-RW against sb3-contrib's ARS at equal env-step
   its settings; every env step of every candidate episode counts towards the budget. Results of issue 33:
   ``--output benchmarks/results/mujoco_issue33``, reported beside issue 23's runs with ``--compare
   benchmarks/results/mujoco_issue23``.
+* PGPE with ClipUp (``--algos pgpe``, issue 33; :class:`~benchmarks.anchors.PGPEClipUp`), an UNTUNED anchor too:
+  evotorch's functional PGPE with the ClipUp paper's Walker2d settings (:data:`~benchmarks.anchors.PGPE`) on the
+  same policy, normalisation, offset and counting as sep-CMA-ES. Both anchors live in ``benchmarks/anchors.py``.
 * Every ``budget / EVAL_POINTS`` steps (at the first iteration end after it) the current policy is evaluated on
   ``EVAL_EPISODES`` fresh episodes (seeds disjoint from training) with deterministic actions: VBPPE and EPHE-RW with
   the ensemble u* and with the mean-parameter policy, ARS with its policy (under the training ``VecNormalize``
@@ -45,6 +48,8 @@ with ``--order tasks``, task by task in the order of ``--tasks``.
     python -m benchmarks.mujoco --smoke                 # a few thousand steps of everything (CI)
     python -m benchmarks.mujoco --workers 1 --algos sepcma --output benchmarks/results/mujoco_issue33 \
         --compare benchmarks/results/mujoco_issue23   # sep-CMA-ES (pip install cma), reported beside issue 23's runs
+    python -m benchmarks.mujoco --workers 1 --algos pgpe --output benchmarks/results/mujoco_issue33 \
+        --compare benchmarks/results/mujoco_issue23   # PGPE + ClipUp (pip install evotorch)
     RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 python -m benchmarks.mujoco --workers 1 --ray-workers 2 --output ray_runs
 """
 
@@ -55,15 +60,15 @@ import csv
 import io
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.type_aliases import PyTorchObs
 
 from benchmarks._runs import archived_files, run_all, write_rows
-from sb3_vbppe.common.policies import LinearPolicy
+from benchmarks.anchors import PGPE, SEPCMA, ClippedLinearPolicy, LinearSearch, PGPEClipUp, SepCMA  # noqa: F401 (re-exported)
 
 RESULTS = Path(__file__).resolve().parent / "results" / "mujoco"
 #: task -> env-step budget of every algorithm
@@ -127,7 +132,11 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "vbppe_csa_d4_offset": ("vbppe", dict(step_control="CumulativeStepSize(damping_factor=4.0)", alive_bonus_offset=-1.0)),
     "vbppe_csa_sep": ("vbppe", dict(step_control="CumulativeStepSize(scale_rate=0.1)")),
 }
-ALGOS = ("vbppe", "ephe_rw", "ars", "sepcma", *VARIANTS)
+#: the untuned anchors of issue 33 (``benchmarks/anchors.py``): name -> class
+LINEAR_SEARCHES: dict[str, Callable[[str, int], LinearSearch]] = {"sepcma": SepCMA, "pgpe": PGPEClipUp}
+ALGOS = ("vbppe", "ephe_rw", "ars", *LINEAR_SEARCHES, *VARIANTS)
+#: the algorithms that act with one policy (no ensemble): their mean-parameter policy is the policy
+SINGLE_POLICY = ("ars", *LINEAR_SEARCHES)
 SEEDS = 5
 EVAL_EPISODES = 10
 EVAL_POINTS = 20
@@ -151,18 +160,8 @@ ZOO_ARS_REPORTED["Walker2d-v5"] = 2958.4
 REFERENCE_SCORES = {**ZOO_ARS_REPORTED, "InvertedDoublePendulum-v5": 10_000.0}
 #: ARS settings where the zoo has none (InvertedDoublePendulum): the zoo's Hopper entry.
 ARS_FALLBACK = "Hopper-v4"
-#: sep-CMA-ES (issue 33, :class:`SepCMA`): an UNTUNED anchor, set once and never searched. pycma (the reference
-#: implementation of CMA-ES) with ``CMA_diagonal=True``: sep-CMA-ES (Ros & Hansen 2008), a diagonal covariance with
-#: its faster learning rates. ``popsize`` candidates per iteration, each scored by ``episodes`` episode(s), search
-#: started at ``x0 = 0`` (ARS's start) with step size ``sigma0``; every other option is pycma's default (but its
-#: termination criteria are not used: a run ends at its budget; pycma writes no files and prints nothing).
-#: ``n_envs``: the in-process VecEnv the candidates' episodes run on, one after another on one env: with one env per
-#: candidate, the envs whose episode has ended keep stepping (idle) until the iteration's longest one ends, 3.5 times
-#: the counted steps on Hopper-v5 at the start (2026-12-22, 3e4 steps, 1,470 counted steps/s against 2,650 with one
-#: env); with one env every step the VecEnv takes is a counted step of a candidate's episode.
-SEPCMA: dict[str, Any] = dict(popsize=16, episodes=1, sigma0=0.1, n_envs=1)
 COLUMNS = ["timesteps", "eval_return", "eval_std", "eval_mean_policy", "wall_seconds"]
-#: Written since 0.3.0 for our algorithms at every evaluation (empty for ARS and sep-CMA-ES; older files lack them):
+#: Written since 0.3.0 for our algorithms at every evaluation (empty for ARS and the anchors; older files lack them):
 #: the search distribution's entropy per parameter and what the step control logged of the last iteration.
 TRACE_COLUMNS = ["entropy_per_param", "step_global_factor", "step_path_length", "step_norm", "step_speed"]
 
@@ -247,137 +246,6 @@ def build(
     return {"vbppe": VBPPE, "ephe_rw": EPHERW}[base](policy, env, seed=seed, **params), env
 
 
-class ClippedLinearPolicy(LinearPolicy):
-    """
-    ARS's linear policy (sb3-contrib's ``LinearPolicy``: ``clip(W x, low, high)``, no bias, no tanh) on the package's
-    flat-parameter forward, for :class:`SepCMA`: the package's :class:`~sb3_vbppe.common.policies.LinearPolicy` with
-    its output left unsquashed and clipped to the bounds, acting with its mean parameters (no ensemble), its inputs
-    normalised by its :class:`~sb3_vbppe.common.obs_norm.ObservationNormalizer` when it has one. ``theta`` is ``W``
-    (``(action_dim, obs_dim)`` row-major, as ARS's ``load_from_vector`` reads it) then the bias, which
-    :meth:`SepCMA.thetas` keeps at 0. ``Box`` actions only.
-    """
-
-    def __init__(self, observation_space: Any, action_space: Any, **kwargs: Any) -> None:
-        super().__init__(observation_space, action_space, ensemble_size=0, **kwargs)
-        if self._box_shape is None:
-            raise ValueError(f"ClippedLinearPolicy needs Box actions, got {action_space}")
-        self._squash_output = False  # the rollouts' BatchedNetwork and SB3's predict then clip instead of squashing
-
-    def to_env_actions(self, outputs: th.Tensor | np.ndarray) -> np.ndarray:
-        """The outputs ``W x + b``, clipped to the action bounds (as SB3's ``predict`` clips ARS's)."""
-        if isinstance(outputs, th.Tensor):
-            outputs = outputs.cpu().numpy()
-        assert self._box_shape is not None
-        space = self.action_space
-        actions = np.clip(outputs.reshape(self._box_shape), space.low, space.high)  # type: ignore[attr-defined]
-        return actions.astype(self._action_dtype, copy=False)
-
-    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        """``W x + b`` with the mean parameters (SB3's ``predict`` clips it to the bounds)."""
-        del deterministic
-        features = self.extract_features(observation, self.features_extractor).float()
-        if self.obs_normalizer is not None:
-            features = self.obs_normalizer.normalize_tensor(features)
-        return self.forward_batched(self.mean_params.unsqueeze(0), features.unsqueeze(0))[0]
-
-
-class _Uncounted:
-    """The rollout engine's sink for :class:`SepCMA`, which counts its steps from the episodes' lengths instead."""
-
-    def on_steps(self, n_steps: int, local_vars: dict[str, Any]) -> bool:
-        return True
-
-    def on_episodes(self, infos: list[dict[str, Any]], dones: np.ndarray) -> None:
-        pass
-
-
-class SepCMA:
-    """
-    sep-CMA-ES (:data:`SEPCMA`) on ``task``, driven by pycma's ask/tell, minimising the negative fitness: each
-    iteration's ``popsize`` candidates (the weights ``W`` of :class:`ClippedLinearPolicy`) run ``episodes`` episode(s)
-    each through the rollout engine VBPPE uses in process (:func:`~sb3_vbppe.rollout.run_vec_env`, one batched forward
-    per step, the VecEnv seeded once per iteration from the run's generator). The fitness is the mean raw return plus
-    the ARS entry's ``alive_bonus_offset`` per step; the policy's observation statistics (where ARS's entry normalises)
-    are frozen during an iteration and updated from all its candidates' observations after it; ``num_timesteps`` adds
-    every step of every candidate episode. It acts (``predict``, for :func:`evaluate`) with the distribution's mean.
-    Deterministic for a seed: pycma samples from its own generator (option ``randn``), not numpy's global one.
-
-    :param task: the gymnasium id
-    :param seed: the run's seed (env seeds and pycma's samples)
-    :param settings: :data:`SEPCMA`'s keys
-    """
-
-    def __init__(self, task: str, seed: int, settings: dict[str, Any] | None = None) -> None:
-        import cma
-        from stable_baselines3.common.env_util import make_vec_env
-
-        self.settings = {**SEPCMA, **(settings or {})}
-        ars = zoo_entry("ars", task)
-        self.alive_bonus_offset = float(ars.get("alive_bonus_offset", 0.0))
-        normalize = eval(ars["normalize"], {"dict": dict}) if ars.get("normalize") else {}
-        self.env = make_vec_env(task, n_envs=int(self.settings["n_envs"]), seed=seed)
-        self.policy = ClippedLinearPolicy(
-            self.env.observation_space,
-            self.env.action_space,
-            normalize_observations=bool(normalize.get("norm_obs", True)) if normalize else False,
-        )
-        (n_in, n_out), *_ = self.policy.layer_sizes
-        self.n_weights = n_in * n_out
-        env_stream, sample_stream = np.random.SeedSequence(seed).spawn(2)
-        self.rng = np.random.default_rng(env_stream)
-        sampler = np.random.default_rng(sample_stream)
-        options = {
-            "popsize": int(self.settings["popsize"]),
-            "CMA_diagonal": True,
-            "randn": lambda *shape: sampler.standard_normal(shape),
-            "seed": np.nan,  # pycma's numpy-global seeding is off: it samples from `randn`
-            "verbose": -9,
-            "verb_log": 0,
-            "verb_disp": 0,
-        }
-        self.es = cma.CMAEvolutionStrategy(np.zeros(self.n_weights), float(self.settings["sigma0"]), options)
-        self.num_timesteps = 0
-        #: pycma's first termination report (``es.stop()``) and the steps at which it came, if any; the run goes on
-        self.stopped: tuple[dict[str, Any], int] | None = None
-        self._act_with(self.es.mean)
-
-    def thetas(self, weights: np.ndarray) -> np.ndarray:
-        """The policy's parameter vectors ``(n, D)`` (float32) for weight vectors ``(n, n_weights)``: the bias 0."""
-        weights = np.atleast_2d(np.asarray(weights, dtype=np.float32))
-        bias = np.zeros((weights.shape[0], self.policy.n_params - self.n_weights), dtype=np.float32)
-        return np.concatenate([weights, bias], axis=1)
-
-    def _act_with(self, weights: np.ndarray) -> None:
-        theta = th.as_tensor(self.thetas(weights)[0])
-        self.policy.set_acting_params(theta, th.zeros(0, self.policy.n_params))
-
-    def predict(self, observation: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, Any]:
-        """The mean policy's (clipped) actions, as SB3's ``predict``."""
-        return self.policy.predict(observation, deterministic=deterministic)
-
-    def learn(self, total_timesteps: int, on_iteration_start: Any = None) -> SepCMA:
-        """Iterate until ``num_timesteps >= total_timesteps``, calling ``on_iteration_start()`` before each iteration."""
-        from sb3_vbppe.rollout import JOB_SEED_MODULUS, run_vec_env
-
-        episodes = int(self.settings["episodes"])
-        while self.num_timesteps < total_timesteps:
-            if on_iteration_start is not None:
-                on_iteration_start()
-            solutions = self.es.ask()
-            env_seed = int(self.rng.integers(JOB_SEED_MODULUS))
-            result = run_vec_env(self.policy, self.env, self.thetas(np.array(solutions)), episodes, env_seed, _Uncounted())
-            assert result is not None  # the sink never stops
-            self.num_timesteps += int(result.lengths.sum())
-            if self.policy.obs_normalizer is not None and result.obs_moments is not None:
-                self.policy.obs_normalizer.update(result.obs_moments)
-            fitness = (result.returns + self.alive_bonus_offset * result.lengths).mean(axis=1)
-            self.es.tell(solutions, (-fitness).tolist())
-            self._act_with(self.es.mean)
-            if self.stopped is None and self.es.stop():
-                self.stopped = (dict(self.es.stop()), self.num_timesteps)
-        return self
-
-
 def evaluate(
     model: Any, task: str, seed: int, train_env: Any, mean_policy: bool = False, episodes: int = EVAL_EPISODES
 ) -> tuple[float, float]:
@@ -414,15 +282,15 @@ def run_one(job: tuple[str, str, int, int, int, int, Path, int, str | None]) -> 
     from stable_baselines3.common.callbacks import BaseCallback
 
     th.set_num_threads(1)
-    if algo == "sepcma":
-        model: Any = SepCMA(task, seed)
+    if algo in LINEAR_SEARCHES:
+        model: Any = LINEAR_SEARCHES[algo](task, seed)
         env = model.env
     else:
         model, env = build(algo, task, seed, ray_workers if algo != "ars" else 0, ray_address)
     rows: list[dict[str, Any]] = []
     start = time.time()
     next_eval = [0]
-    single_policy = algo in ("ars", "sepcma")  # no ensemble: the policy is the mean-parameter policy
+    single_policy = algo in SINGLE_POLICY
 
     def record() -> None:
         u_star, spread = evaluate(model, task, seed, env, episodes=episodes)
@@ -459,12 +327,12 @@ def run_one(job: tuple[str, str, int, int, int, int, Path, int, str | None]) -> 
         def _on_rollout_start(self) -> None:
             due()
 
-    if algo == "sepcma":
+    if algo in LINEAR_SEARCHES:
         model.learn(budget, due)  # the same marks: at the first iteration start after each
     else:
         model.learn(budget, callback=Evaluate())
     record()
-    if getattr(model, "evaluator", None) is not None:  # ARS and sep-CMA-ES have none
+    if getattr(model, "evaluator", None) is not None:  # ARS and the anchors have none
         model.evaluator.close()  # the Ray actors; the local Ray instance stays for the process's next run
     env.close()
     path = out / "runs" / f"{algo}_{task}_seed{seed}.csv"
@@ -638,7 +506,7 @@ def report(
             iqm, iqm_ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps)
             mean, mean_ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_mean(x)]), reps=reps)
             mean_policy = "-"
-            if algo not in ("ars", "sepcma") and not any(np.isnan(d["eval_mean_policy"][-1]) for d in seeds):
+            if algo not in SINGLE_POLICY and not any(np.isnan(d["eval_mean_policy"][-1]) for d in seeds):
                 mean_policy = f"{np.mean([d['eval_mean_policy'][-1] for d in seeds]):.1f}"
             lines.append(
                 f"| {task} | {budget:.0e} | {algo} | {len(seeds)} | {iqm[algo][0]:.1f} [{iqm_ci[algo][0, 0]:.1f}, "

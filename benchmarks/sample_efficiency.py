@@ -220,7 +220,7 @@ def run_sepcma(seed: int, budget: int, eval_every: int, out: Path) -> str:
     import torch as th
     from torch import nn
 
-    from benchmarks.mujoco import _Uncounted
+    from benchmarks.anchors import _Uncounted
     from sb3_vbppe import MlpPolicy
     from sb3_vbppe.envs import evaluate_pendulum, make_vec_pendulum
     from sb3_vbppe.rollout import JOB_SEED_MODULUS, run_vec_env

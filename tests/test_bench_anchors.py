@@ -1,6 +1,7 @@
 """
-sep-CMA-ES on the MuJoCo protocol (``benchmarks/mujoco.py``, issue 33): its policy is ARS's, a run writes its
-evaluation marks, the same seed gives the same numbers, and the command skips finished runs.
+The anchors of the MuJoCo protocol (``benchmarks/anchors.py``, issue 33), sep-CMA-ES and PGPE + ClipUp: their policy
+is ARS's, a run writes its evaluation marks, the same seed gives the same numbers, and the command skips finished
+runs; PGPE's settings reach evotorch as ClipUp's paper states them.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ pytest.importorskip("mujoco")
 pytest.importorskip("cma")
 pytest.importorskip("sb3_contrib")
 pytest.importorskip("rl_zoo3")
+pytest.importorskip("evotorch")
 
 from benchmarks import mujoco
 
@@ -25,8 +27,8 @@ TASK = "InvertedDoublePendulum-v5"
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _rows(out: Path, seed: int = 0) -> list[dict[str, str]]:
-    with open(out / "runs" / f"sepcma_{TASK}_seed{seed}.csv") as file:
+def _rows(out: Path, seed: int = 0, algo: str = "sepcma") -> list[dict[str, str]]:
+    with open(out / "runs" / f"{algo}_{TASK}_seed{seed}.csv") as file:
         return list(csv.DictReader(file))
 
 
@@ -62,12 +64,13 @@ def test_sepcma_acts_with_ars_linear_policy():
     model.env.close()
 
 
-def test_sepcma_run_writes_its_marks_and_repeats_for_a_seed(tmp_path):
+@pytest.mark.parametrize("algo", ["sepcma", "pgpe"])
+def test_anchor_run_writes_its_marks_and_repeats_for_a_seed(tmp_path, algo):
     budget, points = 3_000, 3
     for out in (tmp_path / "a", tmp_path / "b"):
-        summary = mujoco.run_one(("sepcma", TASK, 0, budget, budget // points, 1, out, 0, None))
-        assert summary.startswith(f"sepcma {TASK} seed 0:")
-    first, second = _rows(tmp_path / "a"), _rows(tmp_path / "b")
+        summary = mujoco.run_one((algo, TASK, 0, budget, budget // points, 1, out, 0, None))
+        assert summary.startswith(f"{algo} {TASK} seed 0:")
+    first, second = _rows(tmp_path / "a", algo=algo), _rows(tmp_path / "b", algo=algo)
     steps = [int(row["timesteps"]) for row in first]
     assert steps[0] == 0 and steps[-1] >= budget and len(steps) == points + 1  # the marks, then the end
     assert all(steps[i] >= i * budget // points for i in range(points))
@@ -76,6 +79,41 @@ def test_sepcma_run_writes_its_marks_and_repeats_for_a_seed(tmp_path):
         for column in ("timesteps", "eval_return", "eval_std"):
             assert row_a[column] == row_b[column]
     assert len({row["eval_return"] for row in first}) > 1  # it learns something (or at least moves)
+
+
+def test_pgpe_settings_reach_evotorch():
+    """The initial radius is 15 max speeds, the samples come in mirrored pairs around the centre, the first ClipUp
+    step (from zero velocity) has length ``0.75 max_speed`` and every later one at most ``max_speed``, the width
+    changes by at most 20% per iteration, and torch's global generator is neither used nor moved."""
+    import torch as th
+
+    settings = mujoco.PGPE
+    model = mujoco.PGPEClipUp(TASK, seed=0)
+    assert model.settings == settings and model.alive_bonus_offset == -1.0 and model.policy.obs_normalizer is not None
+    max_speed = settings["max_speed"]
+    np.testing.assert_allclose(np.linalg.norm(model.stdev), 15 * max_speed, rtol=1e-6)
+    np.testing.assert_allclose(model.stdev, model.stdev[0])  # the radius spread evenly over the weights
+    th.manual_seed(123)
+    before = th.get_rng_state()
+    centres, widths = [model._center()], [model.stdev]
+    asked = model._ask()
+    assert asked.shape == (settings["popsize"], model.n_weights)
+    np.testing.assert_allclose(asked[0::2] + asked[1::2], 0.0, atol=1e-7)  # mirrored pairs around W = 0
+    model._ask()  # a second draw differs: the run's own generator moves on
+    assert not np.allclose(model._asked.numpy(), asked)
+    model._asked = th.as_tensor(asked, dtype=th.float32)
+    fitness = np.linspace(-1.0, 1.0, len(asked))
+    for _ in range(5):
+        model._tell(fitness)
+        centres.append(model._center())
+        widths.append(model.stdev)
+    assert th.equal(th.get_rng_state(), before)
+    steps = np.linalg.norm(np.diff(centres, axis=0), axis=1)
+    np.testing.assert_allclose(steps[0], settings["center_lr_fraction"] * max_speed, rtol=1e-5)
+    assert np.all(steps <= max_speed * (1 + 1e-5)) and steps[-1] > steps[0]  # momentum builds up to the cap
+    ratios = np.array(widths[1:]) / np.array(widths[:-1])
+    assert np.all(np.abs(ratios - 1.0) <= settings["stdev_max_change"] + 1e-6) and not np.allclose(ratios, 1.0)
+    model.env.close()
 
 
 def test_sepcma_command_reports_and_resumes(tmp_path):
