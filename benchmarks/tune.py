@@ -16,7 +16,8 @@ column), the table that ``benchmarks/results/tuning`` keeps instead of the datab
 evaluation seeds (0-4).
 
 ``--enqueue-entry`` first adds the packaged entry itself as a trial (if the study has no trial with its parameters),
-never pruned, so that the study says whether tuning beat the hand-set entry on the same seeds.
+never pruned, so that the study says whether tuning beat the hand-set entry on the same seeds. ``--enqueue JSON``
+adds a trial of given raw parameters (e.g. a setting modelled on another algorithm's entry), pruned as any other.
 
     python -m benchmarks.tune --algo vbppe --env Hopper-v5 --trials 20 --steps 1000000 --seeds 101 102 103 \\
         --storage sqlite:///benchmarks/results/tuning/vbppe_hopper_3seeds.db --study vbppe_hopper_3seeds
@@ -164,6 +165,13 @@ def main() -> None:
     parser.add_argument("--study", required=True)
     parser.add_argument("--sampler-seed", type=int, default=100)
     parser.add_argument("--score", choices=SCORES, default="within-budget", help="see benchmarks.tune.SCORES")
+    parser.add_argument(
+        "--enqueue",
+        action="append",
+        default=[],
+        metavar="JSON",
+        help="add a trial with these raw parameters of the search space first (repeatable; may be pruned)",
+    )
     parser.add_argument("--enqueue-entry", action="store_true", help="add the packaged entry as a trial (not pruned)")
     args = parser.parse_args()
 
@@ -199,6 +207,8 @@ def main() -> None:
 
     if args.enqueue_entry:
         study.enqueue_trial(entry_params(args.algo, args.env), user_attrs={"entry": True}, skip_if_exists=True)
+    for params in args.enqueue:
+        study.enqueue_trial(json.loads(params), user_attrs={"enqueued": True}, skip_if_exists=True)
     done = sum(t.state in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED) for t in study.trials)
     if done < args.trials:
         study.optimize(objective, n_trials=args.trials - done)

@@ -1,5 +1,6 @@
 """The benchmark scripts run and write what they promise (tiny budgets)."""
 
+import json
 import re
 import subprocess
 import sys
@@ -259,6 +260,12 @@ def test_tuning_enqueues_the_packaged_entry(tmp_path):
     trials = optuna.load_study(study_name="entry", storage=storage).trials
     assert len(trials) == 1 and trials[0].user_attrs["entry"] is True
     assert trials[0].params == entry_params("vbppe", "InvertedDoublePendulum-v5")
+    # --enqueue: a trial of given raw parameters next (a resumed study with one more trial wanted)
+    given = dict(tuned, population_size=17, kl_bound=1.5)
+    args[args.index("--trials") + 1] = "2"
+    run(*args, "--enqueue", json.dumps(given))
+    trials = optuna.load_study(study_name="entry", storage=storage).trials
+    assert len(trials) == 2 and trials[1].params == given and trials[1].user_attrs["enqueued"] is True
 
 
 def test_tuning_scores_the_model_within_the_budget():
