@@ -102,7 +102,7 @@ def _step_control_params(step_control: Any) -> dict[str, Any]:
         return {"step_control": "none"}
     control = parse_step_control(step_control) if isinstance(step_control, str) else step_control
     if isinstance(control, CumulativeStepSize):
-        return {"step_control": "csa", "csa_damping": control.damping_factor}
+        return {"step_control": "csa", "csa_damping": control.damping_factor, "csa_scale_rate": control.scale_rate}
     if isinstance(control, ClipUpStep):
         return {"step_control": "clipup", "clipup_max_speed": control.max_speed}
     raise ValueError(f"the entry's step control {control!r} is not in the search space")

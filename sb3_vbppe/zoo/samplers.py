@@ -104,10 +104,14 @@ NOISE_SCALE_RANGE = (0.01, 1.0)
 NOISE_POOL_RANGE = (1, 10)
 NOISE_PROBES = (2, 4, 8)
 #: The step control after the update (``step_control``, :mod:`sb3_vbppe.common.step_control`): none (the paper),
-#: cumulative step-size adaptation with its damping factor (``csa_damping``, log-uniform around Hansen's 1), or ClipUp
-#: with its largest step (``clipup_max_speed``, log-uniform, in parameter units).
+#: cumulative step-size adaptation with its damping factor (``csa_damping``, log-uniform around Hansen's 1) and the
+#: fraction of eq. (6)'s refit of the width it takes each iteration (``csa_scale_rate``, log-uniform: 1 is eq. (6)'s
+#: own width, about 0.1 sep-CMA-ES's rate for the linear policies' D = 36-108 (:func:`sep_cma_scale_rate`), 0.01 a
+#: width held nearly fixed apart from CSA's factor, as ARS holds its ``delta_std``), or ClipUp with its largest step
+#: (``clipup_max_speed``, log-uniform, in parameter units).
 STEP_CONTROL_NAMES = ("none", "csa", "clipup")
 CSA_DAMPING_RANGE = (0.5, 8.0)
+CSA_SCALE_RATE_RANGE = (0.01, 1.0)
 CLIPUP_MAX_SPEED_RANGE = (0.01, 10.0)
 #: ``common_random_numbers`` is not searched: in process it needs ``n_envs = J * K``, which the zoo's ``n_envs`` fixes
 #: before the trial samples ``J`` and ``K``; set it in the hyperparameter file where it applies.
@@ -171,6 +175,7 @@ def _sample_step_control(trial: optuna.Trial) -> dict[str, Any]:
     params: dict[str, Any] = {"step_control": name}
     if name == "csa":
         params["csa_damping"] = trial.suggest_float("csa_damping", *CSA_DAMPING_RANGE, log=True)
+        params["csa_scale_rate"] = trial.suggest_float("csa_scale_rate", *CSA_SCALE_RATE_RANGE, log=True)
     if name == "clipup":
         params["clipup_max_speed"] = trial.suggest_float("clipup_max_speed", *CLIPUP_MAX_SPEED_RANGE, log=True)
     return params
@@ -180,7 +185,8 @@ def _step_control(params: dict[str, Any]) -> StepControl | None:
     """The step control of a trial's raw parameters (its option popped from ``params``)."""
     name = params.pop("step_control")
     if name == "csa":
-        return CumulativeStepSize(damping_factor=params.pop("csa_damping", 1.0))
+        # a trial stored before csa_scale_rate was searched (2026-12-24) took eq. (6)'s width in full: rate 1
+        return CumulativeStepSize(damping_factor=params.pop("csa_damping", 1.0), scale_rate=params.pop("csa_scale_rate", 1.0))
     if name == "clipup":
         return ClipUpStep(max_speed=params.pop("clipup_max_speed"))
     return None
