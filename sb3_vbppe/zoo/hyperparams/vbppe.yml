@@ -191,19 +191,21 @@ LunarLander-v3:
   mirrored_sampling: True
   normalize_observations: True
 
-# LunarLanderContinuous-v3: LunarLander-v3's tuned entry carried over (the same lander, its engines throttled), not
-# tuned of its own; checked on tuning seeds 100 and 101 before the evaluation seeds (benchmarks/results/zoo_table.md).
+# LunarLanderContinuous-v3: trial 9 of the study vbppe_lunarlandercontinuous_2seeds (benchmarks/results/tuning/
+# README.md), 10 trials of 1e6 steps on tuning seeds 100 and 101, scored within the budget: 68.9 (40.2, 97.5), against
+# -17.9 (-29.6, -6.2) for LunarLander-v3's entry carried over (the study's trial 0) and -59.8 at 2e6 steps on seed 100
+# for the hand-set entry (linear, normalised, J = 16, one episode, SampleMean()).
 LunarLanderContinuous-v3:
   n_envs: 16
   n_timesteps: !!float 2e6
   policy: 'LinearPolicy'
-  population_size: 28
-  n_eval_episodes: 5
-  kl_bound: 0.2894
-  ess_fraction: 0.7503
-  init_std: 0.1373
-  reward_model: 'SampleMean()'
-  mirrored_sampling: True
+  population_size: 46
+  n_eval_episodes: 11
+  kl_bound: 1.357
+  ess_fraction: 0.2781
+  init_std: 1.2591
+  reward_model: 'PooledNoise(pool=2, scale=0.8327)'
+  step_control: 'CumulativeStepSize(damping_factor=7.2505)'
   normalize_observations: True
 
 # BipedalWalker-v3 at 1e6 steps for every algorithm (the zoo's ARS entry trains 1e8 steps: about 8 h per run here).
