@@ -106,7 +106,8 @@ NOISE_PROBES = (2, 4, 8)
 #: The step control after the update (``step_control``, :mod:`sb3_vbppe.common.step_control`): none (the paper),
 #: cumulative step-size adaptation with its damping factor (``csa_damping``, log-uniform around Hansen's 1) and the
 #: fraction of eq. (6)'s refit of the width it takes each iteration (``csa_scale_rate``, log-uniform: 1 is eq. (6)'s
-#: own width, about 0.1 sep-CMA-ES's rate for the linear policies' D = 36-108 (:func:`sep_cma_scale_rate`), 0.01 a
+#: own width, about 0.1 sep-CMA-ES's rate for the linear policies' D = 36-108
+#: (:func:`~sb3_vbppe.common.step_control.sep_cma_scale_rate`), 0.01 a
 #: width held nearly fixed apart from CSA's factor, as ARS holds its ``delta_std``), or ClipUp with its largest step
 #: (``clipup_max_speed``, log-uniform, in parameter units).
 STEP_CONTROL_NAMES = ("none", "csa", "clipup")
