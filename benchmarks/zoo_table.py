@@ -257,17 +257,24 @@ def iqm(values: np.ndarray) -> float:
 
 
 def verdict(runs: dict[tuple[str, str], list[dict[str, np.ndarray]]]) -> str:
-    """The aims of issue 32, measured: VBPPE's zoo-way IQM against ARS's, and the CartPole and MountainCarContinuous seeds."""
-    tasks = [t for t in AIM_TASKS if ("vbppe", t) in runs and ("ars", t) in runs]
+    """
+    The aims of issue 32, measured: VBPPE's zoo-way IQM against ARS's on the tasks where both have their :data:`SEEDS`
+    seeds (a task with fewer is named as partial, not counted), and the CartPole and MountainCarContinuous seeds.
+    """
+    both = [t for t in AIM_TASKS if ("vbppe", t) in runs and ("ars", t) in runs]
+    tasks = [t for t in both if min(len(runs["vbppe", t]), len(runs["ars", t])) >= SEEDS]
+    partial = [t for t in both if t not in tasks]
     won = [t for t in tasks if iqm(_finals(runs["vbppe", t], "zoo_mean")) >= iqm(_finals(runs["ars", t], "zoo_mean"))]
     strict = [
         t for t in tasks if iqm(within_budget(runs["vbppe", t], TASKS[t])) >= iqm(within_budget(runs["ars", t], TASKS[t]))
     ]
     parts = [
         f"VBPPE's IQM (the zoo's evaluation) is at least ARS's on **{len(won)} of {len(tasks)}** of the six tasks with "
-        f"runs of both ({', '.join(won) or 'none'}; aim: 4 of 6); at the last evaluation within the budget on "
+        f"{SEEDS} seeds of both ({', '.join(won) or 'none'}; aim: 4 of 6); at the last evaluation within the budget on "
         f"{len(strict)} of {len(tasks)} ({', '.join(strict) or 'none'})"
     ]
+    if partial:
+        parts.append(f"not counted, fewer than {SEEDS} seeds of one of them: {', '.join(partial)}")
     for task in ("CartPole-v1", "MountainCarContinuous-v0"):
         if ("vbppe", task) in runs:
             finals = _finals(runs["vbppe", task], "zoo_mean")

@@ -126,3 +126,21 @@ def test_within_budget_takes_the_last_evaluation_at_or_below_it():
         dict(timesteps=np.array([0.0, 500.0]), eval_return=np.array([5.0, 6.0])),
     ]
     assert zoo_table.within_budget(runs, 500).tolist() == [2.0, 6.0]
+
+
+def test_verdict_counts_only_tasks_with_every_seed_of_both():
+    """A task where one algorithm has fewer than SEEDS seeds is named as partial and left out of the count."""
+    from benchmarks import zoo_table
+
+    def run(score: float) -> dict[str, np.ndarray]:
+        return {"zoo_mean": np.array([score]), "eval_return": np.array([score]), "timesteps": np.array([0])}
+
+    runs = {
+        ("vbppe", "Acrobot-v1"): [run(-80.0)] * zoo_table.SEEDS,
+        ("ars", "Acrobot-v1"): [run(-90.0)] * zoo_table.SEEDS,
+        ("vbppe", "LunarLanderContinuous-v3"): [run(270.0)],
+        ("ars", "LunarLanderContinuous-v3"): [run(250.0)] * 3,
+    }
+    text = zoo_table.verdict(runs)
+    assert "**1 of 1**" in text and "(Acrobot-v1; aim" in text
+    assert f"fewer than {zoo_table.SEEDS} seeds of one of them: LunarLanderContinuous-v3" in text
