@@ -55,9 +55,9 @@ def train_and_score(
     from benchmarks.mujoco import build, evaluate
 
     model, env = build(algo, env_id, seed, overrides=params)
-    snapshot = WithinBudget(steps)
-    model.learn(steps, callback=snapshot if score == "within-budget" else None)
-    if score == "within-budget" and model.num_timesteps > steps:
+    snapshot = WithinBudget(steps) if score == "within-budget" else None
+    model.learn(steps, callback=snapshot)
+    if snapshot is not None and model.num_timesteps > steps:
         model = snapshot.restore(model, env)
     mean, _ = evaluate(model, env_id, seed, env, episodes=episodes)
     env.close()
