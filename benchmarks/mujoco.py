@@ -112,6 +112,11 @@ def _unsmoothed(episodes: int, reward_model: str, **extra: Any) -> tuple[str, di
 #: already): the ~1,000 that a standing Hopper earns is its alive bonus, which the offset cancels in the fitness.
 #: ``vbppe_csa_sep``: CSA with Hansen's damping and the width's variance moved 10% of the way to eq. (6)'s each iteration
 #: (``scale_rate=0.1``, sep-CMA-ES's rank-mu rate for the linear policies' D = 36-108 at an ESS of 8).
+#: ``vbppe_ars_clipup`` / ``vbppe_ars_clipup_s02``: VBPPE set up as ARS's Hopper entry searches, with a step in
+#: parameter units over a held width: ARS's width (``init_std`` :data:`ARS_START_STD`, held: ``scale_rate=0``), its
+#: mirrored samples, one episode each, the alive bonus cancelled, and the location moved by ClipUp along eq. (6)'s
+#: direction at a largest step of 0.05 / 0.02 (ARS's Hopper step, ``learning_rate / (n_top * std(R)) * sum (r+ - r-)
+#: delta``, is about 0.04 long for D = 33: ``0.01 * sqrt(33) * 1.5 / 2``).
 #: The zoo's ARS Hopper entry's ``delta_std``: the width of its perturbations of the linear policy.
 ARS_START_STD = 0.025
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -131,6 +136,22 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "ephe_rw_csa": ("ephe_rw", dict(step_control="CumulativeStepSize()")),
     "vbppe_csa_d4_offset": ("vbppe", dict(step_control="CumulativeStepSize(damping_factor=4.0)", alive_bonus_offset=-1.0)),
     "vbppe_csa_sep": ("vbppe", dict(step_control="CumulativeStepSize(scale_rate=0.1)")),
+    "vbppe_ars_clipup": _unsmoothed(
+        1,
+        "SampleMean()",
+        init_std=ARS_START_STD,
+        alive_bonus_offset=-1.0,
+        mirrored_sampling=True,
+        step_control="ClipUpStep(max_speed=0.05, scale_rate=0.0)",
+    ),
+    "vbppe_ars_clipup_s02": _unsmoothed(
+        1,
+        "SampleMean()",
+        init_std=ARS_START_STD,
+        alive_bonus_offset=-1.0,
+        mirrored_sampling=True,
+        step_control="ClipUpStep(max_speed=0.02, scale_rate=0.0)",
+    ),
 }
 #: the untuned anchors of issue 33 (``benchmarks/anchors.py``): name -> class
 LINEAR_SEARCHES: dict[str, Callable[[str, int], LinearSearch]] = {"sepcma": SepCMA, "pgpe": PGPEClipUp}

@@ -37,6 +37,7 @@ CONTROLS = [
     CumulativeStepSize(damping_factor=2.0),
     CumulativeStepSize(scale_rate=0.2),
     ClipUpStep(max_speed=0.5),
+    ClipUpStep(max_speed=0.5, scale_rate=0.0),
 ]
 
 
@@ -147,6 +148,39 @@ def test_the_scale_rate_moves_the_variance_that_fraction_of_the_way():
     assert np.array_equal(loc_full, loc_slow) and np.allclose(scale_slow / scale_full, blended_scale(old, new, 0.25) / new)
 
 
+def test_clipup_scale_rate_holds_or_blends_the_width_and_leaves_the_step():
+    old, new = np.array([1.0, 2.0, 0.5]), np.array([0.5, 2.0, 1.5])
+    update = StepInput(np.zeros(3), old, math.inf, np.array([0.3, -0.1, 0.2]), new, np.full(8, 1 / 8))
+    results = {}
+    for rate in (1.0, 0.25, 0.0):
+        control = ClipUpStep(max_speed=0.1, scale_rate=rate)
+        control.bind(3, 8, math.inf)
+        results[rate] = control.step(update)
+    assert np.array_equal(results[1.0][1], new) and np.array_equal(results[0.0][1], old)
+    assert np.allclose(results[0.25][1] ** 2, 0.75 * old**2 + 0.25 * new**2)
+    for rate in (0.25, 0.0):  # the location's step does not depend on the width's rate
+        assert np.array_equal(results[rate][0], results[1.0][0])
+    # the step: step_size (max_speed / 2) along eq. (6)'s direction
+    assert np.allclose(results[0.0][0], 0.05 * update.new_loc / np.linalg.norm(update.new_loc))
+
+
+def test_a_held_width_stays_at_init_std_in_training():
+    model = make(
+        VBPPE,
+        population_size=8,
+        n_eval_episodes=1,
+        reward_model=SampleMean(),
+        init_std=0.3,
+        seed=2,
+        step_control=ClipUpStep(max_speed=0.2, scale_rate=0.0),
+    )
+    loc_before = search_state(model)
+    model.learn(3 * 8 * 200)
+    scale = model.search_distribution.scale
+    assert th.allclose(scale, th.full_like(scale, 0.3)), "scale_rate=0 holds the width"
+    assert not all(th.equal(loc_before[key], value) for key, value in search_state(model).items())
+
+
 def test_sep_cma_scale_rate_against_the_closed_form_and_pycma():
     # (D + 2) / 3 * 2 (mu - 2 + 1 / mu) / ((D + 2)**2 + mu) at D = 36, mu = 8
     assert sep_cma_scale_rate(36, 8.0) == pytest.approx(38 / 3 * 2 * 6.125 / (38**2 + 8))
@@ -176,6 +210,8 @@ def test_the_spelling_round_trips(control):
         (lambda: ClipUpStep(max_speed=-0.1), "max_speed"),
         (lambda: ClipUpStep(max_speed=1.0, step_size=0.0), "step_size"),
         (lambda: ClipUpStep(max_speed=1.0, momentum=1.0), "momentum"),
+        (lambda: ClipUpStep(max_speed=1.0, scale_rate=-0.1), "scale_rate"),
+        (lambda: ClipUpStep(max_speed=1.0, scale_rate=2.0), "scale_rate"),
         (lambda: parse_step_control("Adam()"), "ClipUpStep.*CumulativeStepSize"),
         (lambda: parse_step_control("CumulativeStepSize(damping_factor=x)"), "literal"),
         (lambda: parse_step_control("__import__('os')"), "literal"),
@@ -303,3 +339,13 @@ def test_a_csa_object_pickled_before_scale_rate_existed_loads_as_rate_one():
     loaded = pickle.loads(pickle.dumps(control))
     assert loaded.scale_rate == 1.0 and loaded == CumulativeStepSize(damping_factor=2.0)
     assert repr(loaded) == "CumulativeStepSize(damping_factor=2.0)"
+
+
+def test_a_clipup_object_pickled_before_scale_rate_existed_loads_as_rate_one():
+    import pickle
+
+    control = ClipUpStep(max_speed=0.5)
+    del control.__dict__["scale_rate"]  # the attributes a 0.3.x object had
+    loaded = pickle.loads(pickle.dumps(control))
+    assert loaded.scale_rate == 1.0 and loaded == ClipUpStep(max_speed=0.5)
+    assert repr(loaded) == "ClipUpStep(max_speed=0.5)"

@@ -289,17 +289,29 @@ class ClipUpStep(StepControl):
 
     Logged: ``speed`` (``||v||``), ``step_norm`` (the same: the location's move) and ``eq6_step_norm`` (``||g||``).
 
+    ``scale_rate`` below 1 moves the width only that fraction of the way to eq. (6)'s (in variance, as
+    :class:`CumulativeStepSize`'s); 0 holds it at ``init_std``, so that the search is ARS's or PGPE's with a fixed
+    perturbation width: a step in parameter units over a width that the selection does not change.
+
     :param max_speed: > 0, the largest step (Toklu et al.: the main hyperparameter)
     :param step_size: > 0, the speed added per iteration; ``None``: ``max_speed / 2`` (their recommendation)
     :param momentum: in ``[0, 1)``, 0.9 by default (theirs)
+    :param scale_rate: in ``[0, 1]``, the fraction of eq. (6)'s change of the variance taken each iteration (1: eq.
+        (6)'s own width; 0: the width held)
     """
 
-    def __init__(self, max_speed: float, step_size: float | None = None, momentum: float = 0.9) -> None:
+    #: A class default, so that an object pickled before ``scale_rate`` existed (a file saved by 0.3.x) loads as 1
+    scale_rate: float = 1.0
+
+    def __init__(
+        self, max_speed: float, step_size: float | None = None, momentum: float = 0.9, scale_rate: float = 1.0
+    ) -> None:
         self.max_speed = check_real("max_speed", max_speed, low=0.0, low_inclusive=False)
         self.step_size = (
             0.5 * self.max_speed if step_size is None else check_real("step_size", step_size, low=0.0, low_inclusive=False)
         )
         self.momentum = check_real("momentum", momentum, 0.0, 1.0, high_inclusive=False)
+        self.scale_rate = check_real("scale_rate", scale_rate, 0.0, 1.0)
         self._default_step_size = step_size is None
         self.state: VectorState | None = None
 
@@ -316,6 +328,8 @@ class ClipUpStep(StepControl):
             arguments["step_size"] = self.step_size
         if self.momentum != 0.9:
             arguments["momentum"] = self.momentum
+        if self.scale_rate != 1.0:
+            arguments["scale_rate"] = self.scale_rate
         return arguments
 
     def step(self, update: StepInput) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
@@ -326,7 +340,10 @@ class ClipUpStep(StepControl):
         speed = float(np.linalg.norm(velocity))
         self.state.total.add_(speed)
         diagnostics = {"speed": speed, "step_norm": speed, "eq6_step_norm": float(np.linalg.norm(direction))}
-        return update.old_loc + velocity, update.new_scale, diagnostics
+        scale = update.new_scale
+        if self.scale_rate != 1.0:
+            scale = blended_scale(update.old_scale, update.new_scale, self.scale_rate)
+        return update.old_loc + velocity, scale, diagnostics
 
 
 #: The step controls by class name, for :func:`parse_step_control`
