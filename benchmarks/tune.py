@@ -103,8 +103,14 @@ def _step_control_params(step_control: Any) -> dict[str, Any]:
     control = parse_step_control(step_control) if isinstance(step_control, str) else step_control
     if isinstance(control, CumulativeStepSize):
         return {"step_control": "csa", "csa_damping": control.damping_factor, "csa_scale_rate": control.scale_rate}
-    if isinstance(control, ClipUpStep):
-        return {"step_control": "clipup", "clipup_max_speed": control.max_speed}
+    # the search space has ClipUp's largest step and a held width or eq. (6)'s, with its default step size and momentum
+    if (
+        isinstance(control, ClipUpStep)
+        and control.scale_rate in (0.0, 1.0)
+        and control == ClipUpStep(control.max_speed, scale_rate=control.scale_rate)
+    ):
+        hold = control.scale_rate == 0.0
+        return {"step_control": "clipup", "clipup_max_speed": control.max_speed, "clipup_hold_width": hold}
     raise ValueError(f"the entry's step control {control!r} is not in the search space")
 
 

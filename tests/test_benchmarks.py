@@ -417,3 +417,19 @@ def test_thin_keeps_the_evaluation_rows_of_archived_curves(tmp_path):
 
     with tarfile.open(tmp_path / "runs.tar.xz") as archive:
         assert archive.extractfile("run.log").read() == b"a log\n"
+
+
+def test_an_entrys_step_control_round_trips_through_the_search_space():
+    """``benchmarks.tune`` writes an entry's step control as raw parameters that the sampler turns back into it."""
+    from benchmarks.tune import _step_control_params
+    from sb3_vbppe.common.step_control import ClipUpStep, CumulativeStepSize
+    from sb3_vbppe.zoo.samplers import _step_control
+
+    controls = [None, CumulativeStepSize(damping_factor=2.0, scale_rate=0.1), ClipUpStep(max_speed=0.05)]
+    for control in [*controls, ClipUpStep(max_speed=0.05, scale_rate=0.0)]:
+        raw = _step_control_params(control)
+        assert _step_control(dict(raw)) == control, raw
+    assert _step_control_params("ClipUpStep(max_speed=0.05, scale_rate=0.0)")["clipup_hold_width"] is True
+    for outside in (ClipUpStep(max_speed=0.05, scale_rate=0.5), ClipUpStep(max_speed=0.05, momentum=0.5)):
+        with pytest.raises(ValueError, match="not in the search space"):
+            _step_control_params(outside)

@@ -213,7 +213,9 @@ def test_samplers_give_valid_constructor_kwargs(algo, n_envs):
     for trial in study.trials:
         step = trial.params["step_control"]
         assert step in STEP_CONTROL_NAMES
-        common = base | {"csa": {"csa_damping", "csa_scale_rate"}, "clipup": {"clipup_max_speed"}}.get(step, set())
+        common = base | {"csa": {"csa_damping", "csa_scale_rate"}, "clipup": {"clipup_max_speed", "clipup_hold_width"}}.get(
+            step, set()
+        )
         if algo == "ephe_rw":
             assert set(trial.params) == common | {"n_eval_episodes", "min_std"}
         elif trial.params["reward_model"] == "replicates":
@@ -260,6 +262,7 @@ def test_samplers_corners_construct(algo):
             "csa_damping": samplers.CSA_DAMPING_RANGE[0],
             "csa_scale_rate": samplers.CSA_SCALE_RATE_RANGE[0],
             "clipup_max_speed": samplers.CLIPUP_MAX_SPEED_RANGE[1],
+            "clipup_hold_width": True,
         }
         if algo == "ephe_rw":
             params["min_std"] = samplers.MIN_STD_RANGE[end]
@@ -269,9 +272,11 @@ def test_samplers_corners_construct(algo):
         assert kwargs["mirrored_sampling"] is bool(end) and (kwargs["population_size"] % 2 == 0 or not end)
         assert kwargs["policy_kwargs"]["net_arch"] == NET_ARCHS[net_arch]
         assert kwargs["policy"] == ("LinearPolicy" if net_arch == "linear" else "MlpPolicy")
-        expected_step = ClipUpStep(max_speed=10.0) if end else CumulativeStepSize(damping_factor=0.5, scale_rate=0.01)
+        expected_step = (
+            ClipUpStep(max_speed=10.0, scale_rate=0.0) if end else CumulativeStepSize(damping_factor=0.5, scale_rate=0.01)
+        )
         assert kwargs["step_control"] == expected_step
-        assert not {"csa_damping", "csa_scale_rate", "clipup_max_speed"} & set(kwargs)
+        assert not {"csa_damping", "csa_scale_rate", "clipup_max_speed", "clipup_hold_width"} & set(kwargs)
         model = ZOO_ALGOS[algo](env=env, **kwargs)
         assert (model.policy.obs_normalizer is not None) == bool(end) and model.step_control == expected_step
 

@@ -109,11 +109,14 @@ NOISE_PROBES = (2, 4, 8)
 #: own width, about 0.1 sep-CMA-ES's rate for the linear policies' D = 36-108
 #: (:func:`~sb3_vbppe.common.step_control.sep_cma_scale_rate`), 0.01 a
 #: width held nearly fixed apart from CSA's factor, as ARS holds its ``delta_std``), or ClipUp with its largest step
-#: (``clipup_max_speed``, log-uniform, in parameter units).
+#: (``clipup_max_speed``, log-uniform, in parameter units: 0.02-0.05 took Hopper's linear policy past its plateau,
+#: ``benchmarks/results/step_control.md``) and whether it holds the width at ``init_std`` (``clipup_hold_width``:
+#: ``scale_rate=0``, as ARS holds its ``delta_std``) or takes eq. (6)'s (``scale_rate=1``).
 STEP_CONTROL_NAMES = ("none", "csa", "clipup")
 CSA_DAMPING_RANGE = (0.5, 8.0)
 CSA_SCALE_RATE_RANGE = (0.01, 1.0)
-CLIPUP_MAX_SPEED_RANGE = (0.01, 10.0)
+CLIPUP_MAX_SPEED_RANGE = (0.003, 10.0)
+CLIPUP_HOLD_WIDTH = (False, True)
 #: ``common_random_numbers`` is not searched: in process it needs ``n_envs = J * K``, which the zoo's ``n_envs`` fixes
 #: before the trial samples ``J`` and ``K``; set it in the hyperparameter file where it applies.
 #: The activation of the hidden layers, not searched: tanh, as in the paper and the shipped entries.
@@ -179,6 +182,7 @@ def _sample_step_control(trial: optuna.Trial) -> dict[str, Any]:
         params["csa_scale_rate"] = trial.suggest_float("csa_scale_rate", *CSA_SCALE_RATE_RANGE, log=True)
     if name == "clipup":
         params["clipup_max_speed"] = trial.suggest_float("clipup_max_speed", *CLIPUP_MAX_SPEED_RANGE, log=True)
+        params["clipup_hold_width"] = trial.suggest_categorical("clipup_hold_width", list(CLIPUP_HOLD_WIDTH))
     return params
 
 
@@ -189,7 +193,9 @@ def _step_control(params: dict[str, Any]) -> StepControl | None:
         # a trial stored before csa_scale_rate was searched (2026-12-24) took eq. (6)'s width in full: rate 1
         return CumulativeStepSize(damping_factor=params.pop("csa_damping", 1.0), scale_rate=params.pop("csa_scale_rate", 1.0))
     if name == "clipup":
-        return ClipUpStep(max_speed=params.pop("clipup_max_speed"))
+        # a trial stored before clipup_hold_width was searched (2026-12-24) took eq. (6)'s width: rate 1
+        hold = bool(params.pop("clipup_hold_width", False))
+        return ClipUpStep(max_speed=params.pop("clipup_max_speed"), scale_rate=0.0 if hold else 1.0)
     return None
 
 
