@@ -120,6 +120,7 @@ def _unsmoothed(episodes: int, reward_model: str, **extra: Any) -> tuple[str, di
 #: Their ablation, one part out at a time: ``_fit`` eq. (6)'s width (``scale_rate=1``), ``vbppe_ars_eq6`` no step
 #: control (eq. 6's step and width, from ARS's width), ``_wide`` the entry's ``init_std`` of 0.25 (held),
 #: ``_no_offset`` the alive bonus kept, ``_unmirrored`` independent samples.
+#: ``ephe_rw_ars_clipup``: EPHE-RW with the same settings (its own reward estimate, each candidate's return).
 #: The zoo's ARS Hopper entry's ``delta_std``: the width of its perturbations of the linear policy.
 ARS_START_STD = 0.025
 
@@ -161,6 +162,7 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "vbppe_ars_clipup_wide": _ars_like(init_std=0.25),
     "vbppe_ars_clipup_no_offset": _ars_like(alive_bonus_offset=0.0),
     "vbppe_ars_clipup_unmirrored": _ars_like(mirrored_sampling=False),
+    "ephe_rw_ars_clipup": ("ephe_rw", {k: v for k, v in _ars_like()[1].items() if k != "reward_model"}),
 }
 #: the untuned anchors of issue 33 (``benchmarks/anchors.py``): name -> class
 LINEAR_SEARCHES: dict[str, Callable[[str, int], LinearSearch]] = {"sepcma": SepCMA, "pgpe": PGPEClipUp}
