@@ -63,6 +63,19 @@ VARIANTS: dict[str, dict[str, Any]] = {
     ),
     "vbppe_pooled_noise_j52_clipup": dict(algo="vbppe", **PENDULUM_BEST, step_control="ClipUpStep(max_speed=5.0)"),
 }
+#: Issue 33, third round: ClipUp's step with the width held at ``init_std`` (``scale_rate=0``, as ARS and PGPE hold
+#: theirs; it took Hopper's linear policy past its plateau) or moved a tenth of the way to eq. (6)'s each iteration,
+#: on the best setting: ``vbppe_pooled_noise_j52_clipup_s<max_speed>_w<init_std>_r<scale_rate>``.
+PENDULUM_CLIPUP_GRID = {"max_speed": (1.0, 3.0, 10.0), "init_std": (0.3, 1.0), "scale_rate": (0.0, 0.1)}
+for _speed in PENDULUM_CLIPUP_GRID["max_speed"]:
+    for _std in PENDULUM_CLIPUP_GRID["init_std"]:
+        for _rate in PENDULUM_CLIPUP_GRID["scale_rate"]:
+            VARIANTS[f"vbppe_pooled_noise_j52_clipup_s{_speed:g}_w{_std:g}_r{_rate:g}"] = dict(
+                algo="vbppe",
+                **PENDULUM_BEST,
+                init_std=_std,
+                step_control=f"ClipUpStep(max_speed={_speed!r}, scale_rate={_rate!r})",
+            )
 
 
 def named_settings(name: str) -> tuple[str, dict[str, Any]] | None:
