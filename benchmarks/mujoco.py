@@ -117,7 +117,8 @@ def _unsmoothed(episodes: int, reward_model: str, **extra: Any) -> tuple[str, di
 #: mirrored samples, one episode each, the alive bonus cancelled, and the location moved by ClipUp along eq. (6)'s
 #: direction at a largest step of 0.05 / 0.02 (ARS's Hopper step, ``learning_rate / (n_top * std(R)) * sum (r+ - r-)
 #: delta``, is about 0.04 long for D = 33: ``0.01 * sqrt(33) * 1.5 / 2``).
-#: Their ablation, one part out at a time: ``_fit`` eq. (6)'s width (``scale_rate=1``), ``vbppe_ars_eq6`` no step
+#: ``vbppe_ars_clipup_s02`` did better on the tuning seeds (Hopper-v5 and Walker2d-v5, seeds 100-101, 1e6 steps:
+#: ``results/step_control.md``) and is the one evaluated. Its ablation, one part out at a time: ``_fit`` eq. (6)'s width (``scale_rate=1``), ``vbppe_ars_eq6`` no step
 #: control (eq. 6's step and width, from ARS's width), ``_wide`` the entry's ``init_std`` of 0.25 (held),
 #: ``_no_offset`` the alive bonus kept, ``_unmirrored`` independent samples.
 #: ``ephe_rw_ars_clipup``: EPHE-RW with the same settings (its own reward estimate, each candidate's return).
@@ -126,12 +127,12 @@ ARS_START_STD = 0.025
 
 
 def _ars_like(**changes: Any) -> tuple[str, dict[str, Any]]:
-    """``vbppe_ars_clipup``'s overrides of the entry, with ``changes`` (a value ``None``: the entry's own)."""
+    """``vbppe_ars_clipup_s02``'s overrides of the entry, with ``changes`` (a value ``None``: the entry's own)."""
     overrides: dict[str, Any] = dict(
         init_std=ARS_START_STD,
         alive_bonus_offset=-1.0,
         mirrored_sampling=True,
-        step_control="ClipUpStep(max_speed=0.05, scale_rate=0.0)",
+        step_control="ClipUpStep(max_speed=0.02, scale_rate=0.0)",
     )
     overrides.update(changes)
     return _unsmoothed(1, "SampleMean()", **{key: value for key, value in overrides.items() if value is not None})
@@ -154,10 +155,10 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "ephe_rw_csa": ("ephe_rw", dict(step_control="CumulativeStepSize()")),
     "vbppe_csa_d4_offset": ("vbppe", dict(step_control="CumulativeStepSize(damping_factor=4.0)", alive_bonus_offset=-1.0)),
     "vbppe_csa_sep": ("vbppe", dict(step_control="CumulativeStepSize(scale_rate=0.1)")),
-    "vbppe_ars_clipup": _ars_like(),
-    "vbppe_ars_clipup_s02": _ars_like(step_control="ClipUpStep(max_speed=0.02, scale_rate=0.0)"),
-    # the ablation of vbppe_ars_clipup: one part taken out at a time
-    "vbppe_ars_clipup_fit": _ars_like(step_control="ClipUpStep(max_speed=0.05)"),
+    "vbppe_ars_clipup": _ars_like(step_control="ClipUpStep(max_speed=0.05, scale_rate=0.0)"),
+    "vbppe_ars_clipup_s02": _ars_like(),
+    # the ablation of vbppe_ars_clipup_s02 (chosen on the tuning seeds): one part taken out at a time
+    "vbppe_ars_clipup_fit": _ars_like(step_control="ClipUpStep(max_speed=0.02)"),
     "vbppe_ars_eq6": _ars_like(step_control=None),
     "vbppe_ars_clipup_wide": _ars_like(init_std=0.25),
     "vbppe_ars_clipup_no_offset": _ars_like(alive_bonus_offset=0.0),

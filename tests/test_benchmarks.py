@@ -399,13 +399,14 @@ def test_mujoco_step_control_variants_build():
         model, _ = mujoco.build(name, "Hopper-v5", 0)
         assert model.step_control == expected
     assert mujoco.build("vbppe_clipup", "Swimmer-v5", 0)[0].step_control == ClipUpStep(max_speed=0.3)
-    # the ARS-like settings and their ablation: each variant differs from vbppe_ars_clipup in its one part
-    held = ClipUpStep(max_speed=0.05, scale_rate=0.0)
-    full = mujoco.build("vbppe_ars_clipup", "Hopper-v5", 0)[0]
+    # the ARS-like settings and their ablation: each variant differs from vbppe_ars_clipup_s02 in its one part
+    held = ClipUpStep(max_speed=0.02, scale_rate=0.0)
+    assert mujoco.build("vbppe_ars_clipup", "Hopper-v5", 0)[0].step_control == ClipUpStep(max_speed=0.05, scale_rate=0.0)
+    full = mujoco.build("vbppe_ars_clipup_s02", "Hopper-v5", 0)[0]
     assert full.step_control == held and full.mirrored_sampling and full.alive_bonus_offset == -1.0
     assert full.n_eval_episodes == 1 and full.search_distribution.scale.max().item() == mujoco.ARS_START_STD
     ablated = {name: mujoco.build(name, "Hopper-v5", 0)[0] for name in mujoco.VARIANTS if name.startswith("vbppe_ars_")}
-    assert ablated["vbppe_ars_clipup_fit"].step_control == ClipUpStep(max_speed=0.05)
+    assert ablated["vbppe_ars_clipup_fit"].step_control == ClipUpStep(max_speed=0.02)
     assert ablated["vbppe_ars_eq6"].step_control is None
     assert ablated["vbppe_ars_clipup_wide"].search_distribution.scale.max().item() == 0.25
     assert ablated["vbppe_ars_clipup_no_offset"].alive_bonus_offset == 0.0
