@@ -18,7 +18,6 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_vbppe import EPHERW, VBPPE
 from sb3_vbppe.common.policies import ParameterPolicy
-from sb3_vbppe.common.step_control import CumulativeStepSize
 from sb3_vbppe.rollout import job_seeds
 from sb3_vbppe.vbppe import GaussianProcess, PooledNoise
 
@@ -175,14 +174,15 @@ def test_noise_probes_same_for_any_layout(two_workers, other_layouts):
     assert_equal_tensors(reward_model_state(reference), reward_model_state(model))
 
 
-@pytest.mark.parametrize("algo", [VBPPE, EPHERW])
-def test_step_control_same_for_any_layout(algo, two_workers, other_layouts):
+@pytest.mark.parametrize(
+    ("algo", "spelling"),
+    [(VBPPE, "CumulativeStepSize()"), (EPHERW, "CumulativeStepSize()"), (VBPPE, "ClipUpStep(max_speed=0.5, scale_rate=0.0)")],
+)
+def test_step_control_same_for_any_layout(algo, spelling, two_workers, other_layouts):
     """The step control acts on the learner after the update: its state, hence the run, is one for any layout."""
-    reference = algo("MlpPolicy", "Pendulum-v1", evaluator=two_workers, step_control=CumulativeStepSize(), **SMALL)
+    reference = algo("MlpPolicy", "Pendulum-v1", evaluator=two_workers, step_control=spelling, **SMALL)
     reference.learn(3 * ITER, log_interval=None)
-    model = algo(
-        "MlpPolicy", "Pendulum-v1", evaluator=other_layouts["three_chunked"], step_control=CumulativeStepSize(), **SMALL
-    )
+    model = algo("MlpPolicy", "Pendulum-v1", evaluator=other_layouts["three_chunked"], step_control=spelling, **SMALL)
     model.learn(3 * ITER, log_interval=None)
     assert_same_state(reference, model)
     for name, module in reference.step_control_state.items():
