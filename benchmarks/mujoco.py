@@ -117,13 +117,23 @@ def _unsmoothed(episodes: int, reward_model: str, **extra: Any) -> tuple[str, di
 #: mirrored samples, one episode each, the alive bonus cancelled, and the location moved by ClipUp along eq. (6)'s
 #: direction at a largest step of 0.05 / 0.02 (ARS's Hopper step, ``learning_rate / (n_top * std(R)) * sum (r+ - r-)
 #: delta``, is about 0.04 long for D = 33: ``0.01 * sqrt(33) * 1.5 / 2``).
-#: ``vbppe_ars_clipup_s02`` did better on the tuning seeds (Hopper-v5 and Walker2d-v5, seeds 100-101, 1e6 steps:
-#: ``results/step_control.md``) and is the one evaluated. Its ablation, one part out at a time: ``_fit`` eq. (6)'s width (``scale_rate=1``), ``vbppe_ars_eq6`` no step
-#: control (eq. 6's step and width, from ARS's width), ``_wide`` the entry's ``init_std`` of 0.25 (held),
-#: ``_no_offset`` the alive bonus kept, ``_unmirrored`` independent samples.
+#: ``vbppe_ars_clipup_s02`` did better on Hopper-v5 and Walker2d-v5's tuning seeds (100-101, 1e6 steps,
+#: ``results/step_control.md``), the 0.05 one on the other three (``vbppe_ars_clipup_tuned`` below takes each task's).
+#: The ablation of ``vbppe_ars_clipup_s02``, one part out at a time: ``_fit`` eq. (6)'s width (``scale_rate=1``),
+#: ``vbppe_ars_eq6`` no step control (eq. 6's step and width, from ARS's width), ``_wide`` the entry's ``init_std`` of
+#: 0.25 (held), ``_no_offset`` the alive bonus kept, ``_unmirrored`` independent samples.
 #: ``ephe_rw_ars_clipup``: EPHE-RW with the same settings (its own reward estimate, each candidate's return).
 #: The zoo's ARS Hopper entry's ``delta_std``: the width of its perturbations of the linear policy.
 ARS_START_STD = 0.025
+
+
+#: ``vbppe_ars_clipup_tuned``: ``vbppe_ars_clipup_s02`` with the largest step of each task chosen on the tuning seeds
+#: (100-101, 1e6 steps, mean final score; ``results/step_control.md``): 0.02 on Hopper-v5 (2944 against 2939 at 0.05)
+#: and Walker2d-v5 (1579 against 1317), 0.05 on HalfCheetah-v5 (2967 against 2061), Swimmer-v5 (202 against 192) and
+#: InvertedDoublePendulum-v5 (6636 against 596), as the RL Zoo's ARS entries set a learning rate per task. On Hopper-v5
+#: and Walker2d-v5 it is ``vbppe_ars_clipup_s02`` itself (a test checks that the entries are equal).
+FAST_CLIPUP = "ClipUpStep(max_speed=0.05, scale_rate=0.0)"
+FAST_CLIPUP_TASKS = ("HalfCheetah-v5", "Swimmer-v5", "InvertedDoublePendulum-v5")
 
 
 def _ars_like(**changes: Any) -> tuple[str, dict[str, Any]]:
@@ -155,8 +165,12 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "ephe_rw_csa": ("ephe_rw", dict(step_control="CumulativeStepSize()")),
     "vbppe_csa_d4_offset": ("vbppe", dict(step_control="CumulativeStepSize(damping_factor=4.0)", alive_bonus_offset=-1.0)),
     "vbppe_csa_sep": ("vbppe", dict(step_control="CumulativeStepSize(scale_rate=0.1)")),
-    "vbppe_ars_clipup": _ars_like(step_control="ClipUpStep(max_speed=0.05, scale_rate=0.0)"),
+    "vbppe_ars_clipup": _ars_like(step_control=FAST_CLIPUP),
     "vbppe_ars_clipup_s02": _ars_like(),
+    "vbppe_ars_clipup_tuned": (
+        "vbppe",
+        dict(_ars_like()[1], per_task={task: dict(step_control=FAST_CLIPUP) for task in FAST_CLIPUP_TASKS}),
+    ),
     # the ablation of vbppe_ars_clipup_s02 (chosen on the tuning seeds): one part taken out at a time
     "vbppe_ars_clipup_fit": _ars_like(step_control="ClipUpStep(max_speed=0.02)"),
     "vbppe_ars_eq6": _ars_like(step_control=None),
@@ -206,7 +220,9 @@ def zoo_entry(algo: str, task: str) -> dict[str, Any]:
     """
     if algo in VARIANTS:
         base, overrides = VARIANTS[algo]
-        entry = {**zoo_entry(base, task), **overrides}
+        overrides = dict(overrides)
+        per_task = overrides.pop("per_task", {})  # task -> overrides of that task alone
+        entry = {**zoo_entry(base, task), **overrides, **per_task.get(task, {})}
         if entry.get("common_random_numbers"):  # in process: one env per episode of an iteration, probes included
             from sb3_vbppe.vbppe.vbppe import reward_model_argument
 

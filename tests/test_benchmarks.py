@@ -411,6 +411,11 @@ def test_mujoco_step_control_variants_build():
     assert ablated["vbppe_ars_clipup_wide"].search_distribution.scale.max().item() == 0.25
     assert ablated["vbppe_ars_clipup_no_offset"].alive_bonus_offset == 0.0
     assert not ablated["vbppe_ars_clipup_unmirrored"].mirrored_sampling
+    # the per-task choice: the 0.02 variant's entry on Hopper and Walker2d, the 0.05 one's on the other three
+    for task in mujoco.TASKS:
+        same_as = "vbppe_ars_clipup" if task in mujoco.FAST_CLIPUP_TASKS else "vbppe_ars_clipup_s02"
+        assert mujoco.zoo_entry("vbppe_ars_clipup_tuned", task) == mujoco.zoo_entry(same_as, task), task
+    assert set(mujoco.FAST_CLIPUP_TASKS) == set(mujoco.TASKS) - {"Hopper-v5", "Walker2d-v5"}
     ephe = mujoco.build("ephe_rw_ars_clipup", "Hopper-v5", 0)[0]
     assert type(ephe).__name__ == "EPHERW" and ephe.step_control == held and ephe.mirrored_sampling
 
