@@ -245,6 +245,9 @@ def _interval(values: np.ndarray, reps: int) -> tuple[float, float, float, float
 
     scores = {"x": values.reshape(-1, 1)}
     aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])  # noqa: E731
+    # rliable's bootstrap draws from numpy's global generator: seeded per row, a row's interval depends on its own
+    # scores alone (not on how many rows came before it)
+    np.random.seed(BOOTSTRAP_SEED)
     point, ci = rly.get_interval_estimates(scores, aggregate, reps=reps)
     return point["x"][0], ci["x"][0, 0], ci["x"][1, 0], point["x"][1], ci["x"][0, 1], ci["x"][1, 1]
 

@@ -87,6 +87,18 @@ def test_iqm_is_the_mean_of_the_middle_half():
     assert zoo_table.iqm(np.array([-200.0, 10.0, 11.0, 12.0, 1e6])) == pytest.approx(11.0, abs=1.0)
 
 
+def test_a_rows_interval_depends_on_its_scores_alone():
+    """The page's intervals do not move when other rows gain seeds: each row's bootstrap is seeded on its own."""
+    pytest.importorskip("rliable")
+    scores = np.array([270.0, 260.8, 233.1, 250.0, 281.0])
+    first = zoo_table._interval(scores, reps=200)
+    np.random.rand(7)  # the global generator moved on, as by the rows before
+    zoo_table._interval(np.array([1.0, 2.0, 3.0]), reps=200)
+    assert zoo_table._interval(scores, reps=200) == first
+    assert first[1] <= first[0] <= first[2] and first[4] <= first[3] <= first[5]
+    assert first[3] == pytest.approx(scores.mean())
+
+
 def test_smoke_run_report_and_resume(tmp_path):
     """Every algorithm on two tasks with tiny budgets: run files with the zoo-way score, the report, then a rerun
     that skips them."""
