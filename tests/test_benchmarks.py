@@ -371,7 +371,10 @@ def test_mujoco_variants_are_their_entry_with_the_overrides():
         for name, (algo, overrides) in mujoco.VARIANTS.items():
             base = mujoco.zoo_entry(algo, task)
             entry = mujoco.zoo_entry(name, task)
-            assert algo in ("vbppe", "ephe_rw") and entry == {**base, **overrides, "n_envs": entry["n_envs"]}
+            overrides = dict(overrides)
+            per_task = overrides.pop("per_task", {})  # task -> that task's own overrides
+            expected = {**base, **overrides, **per_task.get(task, {}), "n_envs": entry["n_envs"]}
+            assert algo in ("vbppe", "ephe_rw") and entry == expected and "per_task" not in entry
             if entry.get("common_random_numbers"):  # in process: one env per episode of an iteration, probes too
                 probes = 4 if name == "vbppe_k1n" else 0
                 assert entry["n_envs"] == entry["population_size"] * entry["n_eval_episodes"] + probes
