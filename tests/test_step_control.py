@@ -330,22 +330,18 @@ def test_the_spelling_works_as_an_argument_and_on_the_vectorised_pendulum():
     assert model.last_iteration.step_diagnostics["path_length"] > 0
 
 
-def test_a_csa_object_pickled_before_scale_rate_existed_loads_as_rate_one():
-    """A 0.3.0 file pickles the object's ``__dict__`` without ``scale_rate``: it acts as ``scale_rate=1``."""
+@pytest.mark.parametrize(
+    ("control", "spelling"),
+    [
+        (CumulativeStepSize(damping_factor=2.0), "CumulativeStepSize(damping_factor=2.0)"),
+        (ClipUpStep(max_speed=0.5), "ClipUpStep(max_speed=0.5)"),
+    ],
+)
+def test_an_object_pickled_before_scale_rate_existed_loads_as_rate_one(control, spelling):
+    """A file of an older release pickles the object's ``__dict__`` without ``scale_rate``: it acts as rate 1."""
     import pickle
 
-    control = CumulativeStepSize(damping_factor=2.0)
-    del control.__dict__["scale_rate"]  # the attributes a 0.3.0 object had
+    expected = parse_step_control(spelling)
+    del control.__dict__["scale_rate"]  # the attributes an older object had
     loaded = pickle.loads(pickle.dumps(control))
-    assert loaded.scale_rate == 1.0 and loaded == CumulativeStepSize(damping_factor=2.0)
-    assert repr(loaded) == "CumulativeStepSize(damping_factor=2.0)"
-
-
-def test_a_clipup_object_pickled_before_scale_rate_existed_loads_as_rate_one():
-    import pickle
-
-    control = ClipUpStep(max_speed=0.5)
-    del control.__dict__["scale_rate"]  # the attributes a 0.3.x object had
-    loaded = pickle.loads(pickle.dumps(control))
-    assert loaded.scale_rate == 1.0 and loaded == ClipUpStep(max_speed=0.5)
-    assert repr(loaded) == "ClipUpStep(max_speed=0.5)"
+    assert loaded.scale_rate == 1.0 and loaded == expected and repr(loaded) == spelling
