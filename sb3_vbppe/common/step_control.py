@@ -172,6 +172,9 @@ class StepControl(Spelled, ABC):
     n_params: int | None = None
     #: the state (built by :meth:`bind`)
     state: VectorState | None = None
+    #: the fraction of eq. (6)'s change of the variance taken each iteration (:meth:`width`); a class default, so
+    #: that an object pickled before ``scale_rate`` existed (a file saved by 0.3.x) loads as 1, eq. (6)'s own width
+    scale_rate: float = 1.0
     _bound_attributes = ("n_params",)
 
     def bind(self, n_params: int, population_size: int, min_df: float) -> None:
@@ -184,6 +187,15 @@ class StepControl(Spelled, ABC):
         :raises ValueError: if it does not work with these settings
         """
         self.n_params = n_params
+
+    def width(self, update: StepInput) -> np.ndarray:
+        """
+        The scale after this iteration, before any factor of the subclass: eq. (6)'s own when ``scale_rate`` is 1,
+        else :func:`blended_scale` of the old and eq. (6)'s, ``scale_rate`` of the way in variance (0: the old held).
+        """
+        if self.scale_rate == 1.0:
+            return update.new_scale
+        return blended_scale(update.old_scale, update.new_scale, self.scale_rate)
 
     @abstractmethod
     def step(self, update: StepInput) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
@@ -233,9 +245,6 @@ class CumulativeStepSize(StepControl):
         it, eq. 6's own width)
     """
 
-    #: A class default, so that an object pickled before ``scale_rate`` existed (a file saved by 0.3.0) loads as 1
-    scale_rate: float = 1.0
-
     def __init__(self, damping_factor: float = 1.0, scale_rate: float = 1.0) -> None:
         self.damping_factor = check_real("damping_factor", damping_factor, low=0.0, low_inclusive=False)
         self.scale_rate = check_real("scale_rate", scale_rate, 0.0, 1.0, low_inclusive=False)
@@ -274,10 +283,7 @@ class CumulativeStepSize(StepControl):
             "path_length": path_norm / math.sqrt(variance) / expected_norm_of_standard_normal(dim),
             "step_norm": float(np.linalg.norm(update.new_loc - update.old_loc)),
         }
-        scale = update.new_scale
-        if self.scale_rate != 1.0:
-            scale = blended_scale(update.old_scale, update.new_scale, self.scale_rate)
-        return update.new_loc, scale * math.exp(log_factor), diagnostics
+        return update.new_loc, self.width(update) * math.exp(log_factor), diagnostics
 
 
 class ClipUpStep(StepControl):
@@ -299,9 +305,6 @@ class ClipUpStep(StepControl):
     :param scale_rate: in ``[0, 1]``, the fraction of eq. (6)'s change of the variance taken each iteration (1: eq.
         (6)'s own width; 0: the width held)
     """
-
-    #: A class default, so that an object pickled before ``scale_rate`` existed (a file saved by 0.3.x) loads as 1
-    scale_rate: float = 1.0
 
     def __init__(
         self, max_speed: float, step_size: float | None = None, momentum: float = 0.9, scale_rate: float = 1.0
@@ -340,10 +343,7 @@ class ClipUpStep(StepControl):
         speed = float(np.linalg.norm(velocity))
         self.state.total.add_(speed)
         diagnostics = {"speed": speed, "step_norm": speed, "eq6_step_norm": float(np.linalg.norm(direction))}
-        scale = update.new_scale
-        if self.scale_rate != 1.0:
-            scale = blended_scale(update.old_scale, update.new_scale, self.scale_rate)
-        return update.old_loc + velocity, scale, diagnostics
+        return update.old_loc + velocity, self.width(update), diagnostics
 
 
 #: The step controls by class name, for :func:`parse_step_control`
