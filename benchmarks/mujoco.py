@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import io
 import os
 import time
@@ -291,8 +292,12 @@ def build(
             address=ray_address,
             init_kwargs=None if ray_address is not None else local,
         )
-    base = VARIANTS[algo][0] if algo in VARIANTS else algo
-    return {"vbppe": VBPPE, "ephe_rw": EPHERW}[base](policy, env, seed=seed, **params), env
+    return {"vbppe": VBPPE, "ephe_rw": EPHERW}[_base(algo)](policy, env, seed=seed, **params), env
+
+
+def _base(algo: str) -> str:
+    """The algorithm a name runs: a variant's base (``vbppe``, ``ephe_rw``), else the name itself."""
+    return VARIANTS[algo][0] if algo in VARIANTS else algo
 
 
 def evaluate(
@@ -486,6 +491,50 @@ def run_files(out: Path) -> dict[str, str]:
     return texts
 
 
+def twin_files(texts: dict[str, str], names: set[str] | None = None) -> dict[str, str]:
+    """
+    The run files that ``texts`` (name -> text) holds under another name that makes the same run (:func:`same_runs`),
+    by the names of ``names`` (all names when ``None``) they stand for; a name's own file is never replaced.
+    """
+    twins = same_runs()
+    found: dict[str, str] = {}
+    for name, text in texts.items():
+        algo, task, seed = _split_run_name(name)
+        for other in twins.get((algo, task), ()):
+            twin = f"{other}_{task}_seed{seed}.csv"
+            if twin not in texts and (names is None or other in names):
+                found.setdefault(twin, text)
+    return found
+
+
+def _split_run_name(name: str) -> tuple[str, str, int]:
+    """``(algo, task, seed)`` of a run file's name ``<algo>_<task>_seed<s>.csv`` (``("", "", -1)`` if not one)."""
+    for task in TASKS:
+        head, sep, tail = name.partition(f"_{task}_seed")
+        if sep and tail.endswith(".csv") and tail[: -len(".csv")].isdigit():
+            return head, task, int(tail[: -len(".csv")])
+    return "", "", -1
+
+
+@functools.cache
+def same_runs() -> dict[tuple[str, str], tuple[str, ...]]:
+    """
+    ``(algo, task) -> others``: the other VBPPE and EPHE-RW names (the base algorithms and :data:`VARIANTS`) whose
+    class and entry (:func:`zoo_entry`) on ``task`` are ``algo``'s, so that their run of a seed is ``algo``'s, bit for
+    bit. E.g. ``vbppe_ars_clipup_tuned`` is ``vbppe_ars_clipup_s02`` on Hopper-v5 and Walker2d-v5: the runner makes
+    such a run once and the report shows it under every name (:func:`run_files`).
+    """
+    names = ("vbppe", "ephe_rw", *VARIANTS)
+    twins: dict[tuple[str, str], tuple[str, ...]] = {}
+    for task in TASKS:
+        keys = {name: (_base(name), repr(sorted(zoo_entry(name, task).items()))) for name in names}
+        for name in names:
+            others = tuple(other for other in names if other != name and keys[other] == keys[name])
+            if others:
+                twins[name, task] = others
+    return twins
+
+
 def _load_folder(out: Path) -> dict[tuple[str, str], list[dict[str, np.ndarray]]]:
     """:func:`load_runs` of one folder."""
     recorded: dict[tuple[str, str, int], tuple[float, float]] = {}
@@ -495,6 +544,9 @@ def _load_folder(out: Path) -> dict[tuple[str, str], list[dict[str, np.ndarray]]
                 recorded[row["algo"], row["task"], int(row["seed"])] = (float(row["final"]), float(row["wall_seconds"]))
     runs: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
     texts = run_files(out)
+    # a name with runs of its own here also shows its twins' runs of the tasks it has none of (not every variant
+    # that happens to equal a run's entry on one task: those would be rows of a partial algorithm)
+    texts |= twin_files(texts, {_split_run_name(name)[0] for name in texts})
     for algo in ALGOS:
         for task in TASKS:
             for seed in range(200):
@@ -528,13 +580,9 @@ def report(
     The results table (and the figures) of the runs in ``out`` (and those :func:`load_runs` takes from ``compare``);
     ``reps`` bootstrap resamples per interval.
     """
-    from rliable import library as rly
-    from rliable import metrics
-
     runs = load_runs(out, compare, compare_algos)
     if not runs:
         return "no runs yet"
-    np.random.seed(BOOTSTRAP_SEED)  # rliable's bootstrap draws from numpy's global generator: the same page each time
     random = random_scores(out, random_episodes)
     lines = [
         "| task | env steps (median run) | algorithm | seeds | final score: IQM [95% CI] | mean [95% CI] "
@@ -551,16 +599,13 @@ def report(
             budget = float(np.median([d["timesteps"][-1] for d in seeds]))  # the runs' own (--budget), not TASKS'
             final = np.array([[d["eval_return"][-1]] for d in seeds])
             finals[algo][task] = final
-            scores = {algo: final}
-            iqm, iqm_ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps)
-            mean, mean_ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_mean(x)]), reps=reps)
+            (iqm, iqm_low, iqm_high), (mean, mean_low, mean_high) = interval_estimates(final, reps)
             mean_policy = "-"
             if algo not in SINGLE_POLICY and not any(np.isnan(d["eval_mean_policy"][-1]) for d in seeds):
                 mean_policy = f"{np.mean([d['eval_mean_policy'][-1] for d in seeds]):.1f}"
             lines.append(
-                f"| {task} | {budget:.0e} | {algo} | {len(seeds)} | {iqm[algo][0]:.1f} [{iqm_ci[algo][0, 0]:.1f}, "
-                f"{iqm_ci[algo][1, 0]:.1f}] | {mean[algo][0]:.1f} [{mean_ci[algo][0, 0]:.1f}, {mean_ci[algo][1, 0]:.1f}] | "
-                f"{mean_policy} |"
+                f"| {task} | {budget:.0e} | {algo} | {len(seeds)} | {iqm:.1f} [{iqm_low:.1f}, {iqm_high:.1f}] | "
+                f"{mean:.1f} [{mean_low:.1f}, {mean_high:.1f}] | {mean_policy} |"
             )
     # Aggregate over the tasks every algorithm has runs of, with normalised scores; then, if some algorithms have runs
     # of every task, over all tasks for those.
@@ -576,13 +621,26 @@ def report(
     return "\n".join(lines)
 
 
+def interval_estimates(scores: np.ndarray, reps: int) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """
+    ``(IQM, low, high), (mean, low, high)`` of ``scores`` (``(seeds, tasks)``, or ``(seeds, 1)`` for one task), the
+    95% stratified-bootstrap CIs of rliable. Its bootstrap draws from numpy's global generator, seeded here
+    (:data:`BOOTSTRAP_SEED`) for every call: an interval depends on its own scores alone, not on which rows or
+    algorithms a page shows before it.
+    """
+    from rliable import library as rly
+    from rliable import metrics
+
+    aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])  # noqa: E731
+    np.random.seed(BOOTSTRAP_SEED)
+    point, ci = rly.get_interval_estimates({"x": scores}, aggregate, reps=reps)
+    return (point["x"][0], ci["x"][0, 0], ci["x"][1, 0]), (point["x"][1], ci["x"][0, 1], ci["x"][1, 1])
+
+
 def _aggregate(
     finals: dict[str, dict[str, np.ndarray]], algos: list[str], tasks: list[str], random: dict[str, float], reps: int
 ) -> tuple[list[str], dict[str, np.ndarray]]:
     """The normalised-score aggregate table of ``algos`` over ``tasks`` (the first seeds all of them have)."""
-    from rliable import library as rly
-    from rliable import metrics
-
     n_seeds = min(finals[a][t].shape[0] for a in algos for t in tasks)
 
     def normalised(algo: str) -> np.ndarray:
@@ -591,8 +649,6 @@ def _aggregate(
         ).T  # (seeds, tasks)
 
     scores = {algo: normalised(algo) for algo in algos}
-    aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])  # noqa: E731
-    point, ci = rly.get_interval_estimates(scores, aggregate, reps=reps)
     references = ", ".join(f"{t} {REFERENCE_SCORES[t]:g}" for t in tasks)
     lines = [
         "",
@@ -605,10 +661,8 @@ def _aggregate(
         "|---|---:|---:|",
     ]
     for algo in algos:
-        lines.append(
-            f"| {algo} | {point[algo][0]:.3f} [{ci[algo][0, 0]:.3f}, {ci[algo][1, 0]:.3f}] | "
-            f"{point[algo][1]:.3f} [{ci[algo][0, 1]:.3f}, {ci[algo][1, 1]:.3f}] |"
-        )
+        (iqm, iqm_low, iqm_high), (mean, mean_low, mean_high) = interval_estimates(scores[algo], reps)
+        lines.append(f"| {algo} | {iqm:.3f} [{iqm_low:.3f}, {iqm_high:.3f}] | {mean:.3f} [{mean_low:.3f}, {mean_high:.3f}] |")
     return lines, scores
 
 
@@ -642,6 +696,7 @@ def figures(
     from rliable import library as rly
     from rliable import metrics
 
+    np.random.seed(BOOTSTRAP_SEED)  # the figures' bootstrap bands: the same each time
     fig = performance_profile_figure(scores, reps)
     fig.savefig(out / "performance_profile.png", dpi=100)
     plt.close(fig)
@@ -728,6 +783,7 @@ def main(argv: list[str] | None = None) -> None:
         if args.order == "tasks":
             order = [(s, t) for t in args.tasks for s in seeds]
         done = set(run_files(out))  # runs/ and the packed runs.tar.xz: a rerun skips both
+        done |= set(twin_files({name: "" for name in done}))  # and a run that another name has made
         jobs = [
             (algo, task, seed, budget_of(task), max(budget_of(task) // points, 1), episodes, out, *ray)
             for seed, task in order

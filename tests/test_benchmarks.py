@@ -363,6 +363,49 @@ def test_mujoco_final_scores_from_a_run_log(tmp_path):
     assert mujoco.load_runs(out)["vbppe", "Swimmer-v5"][0]["eval_return"].tolist() == [300.0]
 
 
+def test_mujoco_names_of_the_same_run_share_its_file(tmp_path):
+    """A variant equal to another on a task (class and entry) reads the other's run there, and is not run again."""
+    pytest.importorskip("rl_zoo3")
+    from benchmarks import mujoco
+
+    twins = mujoco.same_runs()
+    assert twins["vbppe_ars_clipup_tuned", "Hopper-v5"] == ("vbppe_ars_clipup_s02",)
+    assert twins["vbppe_ars_clipup_tuned", "HalfCheetah-v5"] == ("vbppe_ars_clipup",)
+    assert ("vbppe", "Hopper-v5") not in twins and ("ephe_rw_ars_clipup", "Hopper-v5") not in twins  # EPHE-RW's class
+    row = [dict(timesteps=3_000_000, eval_return=3000.0, eval_std=1.0, eval_mean_policy=2990.0, wall_seconds=5.0)]
+    out = tmp_path / "study"
+    mujoco.write_rows(out / "runs" / "vbppe_ars_clipup_s02_Hopper-v5_seed0.csv", mujoco.COLUMNS, row)
+    # a name with no run of its own in the folder shows no twin's rows (it would be a partial algorithm's)
+    assert set(mujoco.load_runs(out)) == {("vbppe_ars_clipup_s02", "Hopper-v5")}
+    mujoco.write_rows(out / "runs" / "vbppe_ars_clipup_tuned_Swimmer-v5_seed0.csv", mujoco.COLUMNS, row)
+    runs = mujoco.load_runs(out)
+    assert runs["vbppe_ars_clipup_tuned", "Hopper-v5"][0]["eval_return"].tolist() == [3000.0]
+    assert ("vbppe_ars_clipup", "Swimmer-v5") not in runs
+    # the runner counts the twin's run as made
+    assert set(mujoco.twin_files({"vbppe_ars_clipup_s02_Hopper-v5_seed0.csv": ""})) == {
+        "vbppe_ars_clipup_tuned_Hopper-v5_seed0.csv"
+    }
+    # a name's own file is never replaced by its twin's
+    own = [dict(row[0], eval_return=1.0)]
+    mujoco.write_rows(out / "runs" / "vbppe_ars_clipup_tuned_Hopper-v5_seed0.csv", mujoco.COLUMNS, own)
+    assert mujoco.load_runs(out)["vbppe_ars_clipup_tuned", "Hopper-v5"][0]["eval_return"].tolist() == [1.0]
+
+
+def test_mujoco_intervals_depend_on_their_scores_alone():
+    """Each row's bootstrap is seeded on its own: the same scores give the same interval whatever came before."""
+    pytest.importorskip("rliable")
+    from benchmarks import mujoco
+
+    scores = np.array([[1.0], [2.0], [4.0], [8.0], [16.0]])
+    first = mujoco.interval_estimates(scores, 200)
+    mujoco.interval_estimates(np.array([[0.0], [100.0], [5.0]]), 200)  # another row in between
+    np.random.rand(17)
+    assert mujoco.interval_estimates(scores, 200) == first
+    (iqm, low, high), (mean, mean_low, mean_high) = first
+    assert mean == pytest.approx(31.0 / 5) and low <= iqm <= high and mean_low <= mean <= mean_high
+    assert iqm == pytest.approx((2.0 + 4.0 + 8.0) / 3)  # the middle half: scipy's trim_mean(x, 0.25) drops 1 of 5 each end
+
+
 def test_mujoco_variants_are_their_entry_with_the_overrides():
     pytest.importorskip("rl_zoo3")
     from benchmarks import mujoco
