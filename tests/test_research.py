@@ -168,6 +168,18 @@ def test_step_control_probe_cost_smoke(capsys):
     assert capsys.readouterr().out.count("us per step") == 4
 
 
+def test_step_control_probe_cost_in_training_times_the_step_in_a_run():
+    pytest.importorskip("mujoco")
+    pytest.importorskip("rl_zoo3")
+    from benchmarks.research.step_control_probe import cost_in_training
+
+    line = cost_in_training("vbppe_ars_clipup_s02", "Hopper-v5", 0, 6_000)
+    iterations = int(line.split(" iterations")[0].rsplit(" ", 1)[1])
+    assert iterations >= 2 and "us per iteration" in line
+    with pytest.raises(ValueError, match="no step control"):
+        cost_in_training("vbppe_ars_eq6", "Hopper-v5", 0, 2_000)
+
+
 def test_step_control_probe_mujoco_traces_reads_the_run_files(tmp_path):
     """The ablation table: per variant and task, the median final score and the traces' medians at the marks."""
     from benchmarks.mujoco import COLUMNS, TRACE_COLUMNS

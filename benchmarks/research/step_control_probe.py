@@ -3,6 +3,7 @@ Side measurements of ``results/step_control.md``: the step control's cost per it
 path length over one Pendulum run, and the MuJoCo ablation's traces (read from the runs' trace columns).
 
     python -m benchmarks.research.step_control_probe cost
+    python -m benchmarks.research.step_control_probe cost-in-training --variant vbppe_ars_clipup_s02 --task Hopper-v5
     python -m benchmarks.research.step_control_probe trace --variant vbppe_pooled_noise_j52_csa_d4 --seed 0
     python -m benchmarks.research.step_control_probe mujoco-traces benchmarks/results/mujoco_issue33 \
         benchmarks/results/mujoco_issue23 --tasks Hopper-v5 Walker2d-v5
@@ -14,6 +15,7 @@ import argparse
 import timeit
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -31,6 +33,51 @@ def cost(repeats: int = 2000) -> None:
             )
             seconds = timeit.timeit(partial(control.step, update), number=repeats) / repeats
             print(f"D = {dim}, {control!r}: {seconds * 1e6:.1f} us per step")
+
+
+def cost_in_training(variant: str, task: str, seed: int, budget: int) -> str:
+    """
+    In one training run of a MuJoCo benchmark variant (``benchmarks.mujoco``, one torch thread): the median wall time
+    of the step control's ``step`` per iteration against the median time of a whole iteration (its rollouts, the
+    reward model, eq. (6) and the step), and their ratio.
+    """
+    import time
+
+    import torch as th
+
+    from benchmarks.mujoco import build
+    from sb3_vbppe import IterationCallback
+
+    th.set_num_threads(1)
+    model, _ = build(variant, task, seed)
+    control = model.step_control
+    if control is None:
+        raise ValueError(f"variant {variant!r} has no step control")
+    step_seconds: list[float] = []
+    original = control.step
+
+    def timed(update: Any) -> Any:
+        start = time.perf_counter()
+        result = original(update)
+        step_seconds.append(time.perf_counter() - start)
+        return result
+
+    control.step = timed  # type: ignore[method-assign]
+    ends: list[float] = [time.perf_counter()]
+
+    class Clock(IterationCallback):
+        def _on_iteration_end(self) -> bool:
+            ends.append(time.perf_counter())
+            return True
+
+    model.learn(budget, callback=Clock(), log_interval=None)
+    iteration = float(np.median(np.diff(ends)))
+    step = float(np.median(step_seconds))
+    return (
+        f"{variant} on {task}, seed {seed}, {model.num_timesteps} steps, {len(step_seconds)} iterations: "
+        f"step control {step * 1e6:.1f} us per iteration (median), a whole iteration {iteration * 1e3:.1f} ms "
+        f"(median): {step / iteration:.2e} of it"
+    )
 
 
 def trace(variant: str, seed: int, budget: int) -> None:
@@ -113,15 +160,19 @@ def mujoco_traces(folders: list[Path], tasks: list[str]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("what", choices=["cost", "trace", "mujoco-traces"])
+    parser.add_argument("what", choices=["cost", "cost-in-training", "trace", "mujoco-traces"])
     parser.add_argument("folders", nargs="*", type=Path, help="mujoco-traces: the MuJoCo results folders to read")
     parser.add_argument("--tasks", nargs="*", default=["Hopper-v5", "Walker2d-v5"])
     parser.add_argument("--variant", default="vbppe_pooled_noise_j52_csa_d4")
+    parser.add_argument("--task", default="Hopper-v5", help="cost-in-training: the MuJoCo task")
+    parser.add_argument("--steps", type=int, default=200_000, help="cost-in-training: the run's env steps")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--budget", type=int, default=2_000_000)
     args = parser.parse_args()
     if args.what == "cost":
         cost()
+    elif args.what == "cost-in-training":
+        print(cost_in_training(args.variant, args.task, args.seed, args.steps))
     elif args.what == "mujoco-traces":
         print(mujoco_traces(args.folders, args.tasks))
     else:
