@@ -214,10 +214,41 @@ COLUMNS = ["timesteps", "eval_return", "eval_std", "eval_mean_policy", "wall_sec
 TRACE_COLUMNS = ["entropy_per_param", "step_global_factor", "step_path_length", "step_norm", "step_speed"]
 
 
-def zoo_entry(algo: str, task: str) -> dict[str, Any]:
+#: The packaged VBPPE entries of 0.3.0 for the tasks whose packaged entry has since changed (to
+#: ``vbppe_ars_clipup_tuned``'s, after its evaluation: ``results/step_control.md``). This benchmark's ``vbppe``, and
+#: every variant built on it, keeps them, so that its recorded runs (``mujoco_issue23`` and the studies before) stay
+#: the runs of their names; :func:`packaged_name` says which name runs the packaged entry now.
+VBPPE_0_3_ENTRIES: dict[str, dict[str, Any]] = {
+    task: dict(
+        n_envs=16,
+        n_timesteps=3e6,
+        policy="LinearPolicy",
+        population_size=16,
+        n_eval_episodes=4,
+        kl_bound=0.5,
+        ess_fraction=0.5,
+        init_std=0.25,
+        normalize_observations=True,
+        **extra,
+    )
+    for task, extra in (("Hopper-v5", {}), ("HalfCheetah-v5", {}), ("Walker2d-v5", {"alive_bonus_offset": -1}))
+}
+
+
+def crn_envs(entry: dict[str, Any]) -> int:
+    """The envs an entry with common random numbers runs in process: one per episode of an iteration, probes included."""
+    from sb3_vbppe.vbppe.vbppe import reward_model_argument
+
+    extra = reward_model_argument(entry.get("reward_model"), {}).extra_episodes()
+    episodes = int(entry["n_eval_episodes"])
+    return int(entry["population_size"]) * episodes + (0 if extra is None else len(extra.rows) * episodes)
+
+
+def zoo_entry(algo: str, task: str, packaged: bool = False) -> dict[str, Any]:
     """
-    The hyperparameters of ``algo`` for ``task``: ours from the packaged files (:func:`sb3_vbppe.zoo.load_entry`),
-    ARS's from rl_zoo3's ``ars.yml`` (the ``-v4`` entry of a ``-v5`` task, else :data:`ARS_FALLBACK`), read the same way.
+    The hyperparameters of ``algo`` for ``task``: ours from the packaged files (:func:`sb3_vbppe.zoo.load_entry`; for
+    ``vbppe`` on the tasks of :data:`VBPPE_0_3_ENTRIES`, the entry of 0.3.0 unless ``packaged``), ARS's from rl_zoo3's
+    ``ars.yml`` (the ``-v4`` entry of a ``-v5`` task, else :data:`ARS_FALLBACK`), read the same way.
     """
     if algo in VARIANTS:
         base, overrides = VARIANTS[algo]
@@ -225,12 +256,10 @@ def zoo_entry(algo: str, task: str) -> dict[str, Any]:
         per_task = overrides.pop("per_task", {})  # task -> overrides of that task alone
         entry = {**zoo_entry(base, task), **overrides, **per_task.get(task, {})}
         if entry.get("common_random_numbers"):  # in process: one env per episode of an iteration, probes included
-            from sb3_vbppe.vbppe.vbppe import reward_model_argument
-
-            extra = reward_model_argument(entry.get("reward_model"), {}).extra_episodes()
-            episodes = int(entry["n_eval_episodes"])
-            entry["n_envs"] = int(entry["population_size"]) * episodes + (0 if extra is None else len(extra.rows) * episodes)
+            entry["n_envs"] = crn_envs(entry)
         return entry
+    if algo == "vbppe" and task in VBPPE_0_3_ENTRIES and not packaged:
+        return dict(VBPPE_0_3_ENTRIES[task])
     if algo != "ars":
         from sb3_vbppe.zoo import load_entry
 
@@ -254,19 +283,23 @@ def build(
     ray_workers: int = 0,
     ray_address: str | None = None,
     overrides: dict[str, Any] | None = None,
+    packaged: bool = False,
 ) -> tuple[Any, Any]:
     """
     The model and its training VecEnv (a VecNormalize for ARS where the zoo has it), from the entry of ``task`` with
-    ``overrides`` (e.g. a tuning trial's parameters) applied. With ``ray_workers > 0`` VBPPE and EPHE-RW get a
-    :class:`~sb3_vbppe.distributed.RayEvaluator` of that many workers sharing the entry's ``n_envs``, and a one-env
-    VecEnv for their spaces and ``predict``.
+    ``overrides`` (e.g. a tuning trial's parameters) applied (with common random numbers, one env per episode of the
+    overrides' iteration); ``packaged``: the packaged entry (:func:`zoo_entry`). With ``ray_workers > 0`` VBPPE and
+    EPHE-RW get a :class:`~sb3_vbppe.distributed.RayEvaluator` of that many workers sharing the entry's ``n_envs``, and
+    a one-env VecEnv for their spaces and ``predict``.
     """
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    params = {**zoo_entry(algo, task), **(overrides or {})}
+    params = {**zoo_entry(algo, task, packaged), **(overrides or {})}
     params.pop("n_timesteps", None)
     n_envs = int(params.pop("n_envs", 1))
+    if overrides and params.get("common_random_numbers") and ray_workers == 0:
+        n_envs = crn_envs(params)  # the overrides' J and K: one env per episode of an iteration
     normalize = params.pop("normalize", None)
     policy = params.pop("policy")
     env = make_vec_env(task, n_envs=n_envs, seed=seed)
@@ -535,6 +568,23 @@ def same_runs() -> dict[tuple[str, str], tuple[str, ...]]:
     return twins
 
 
+def packaged_names(algo: str, task: str) -> tuple[str, ...]:
+    """
+    The names of this benchmark whose class and entry on ``task`` are the packaged entry of ``algo`` (``vbppe`` or
+    ``ephe_rw``): ``algo`` itself, or the variants the packaged entry was taken from (e.g. ``vbppe_ars_clipup_s02`` and
+    ``vbppe_ars_clipup_tuned`` on Hopper-v5, one of :data:`VBPPE_0_3_ENTRIES`'s tasks).
+
+    :raises ValueError: if no name has that entry
+    """
+    from sb3_vbppe.zoo import load_entry
+
+    packaged = load_entry(algo, task)
+    names = tuple(name for name in (algo, *VARIANTS) if _base(name) == algo and zoo_entry(name, task) == packaged)
+    if not names:
+        raise ValueError(f"no name of benchmarks.mujoco runs the packaged {algo} entry of {task}")
+    return names
+
+
 def _load_folder(out: Path) -> dict[tuple[str, str], list[dict[str, np.ndarray]]]:
     """:func:`load_runs` of one folder."""
     recorded: dict[tuple[str, str, int], tuple[float, float]] = {}
@@ -635,6 +685,37 @@ def interval_estimates(scores: np.ndarray, reps: int) -> tuple[tuple[float, floa
     np.random.seed(BOOTSTRAP_SEED)
     point, ci = rly.get_interval_estimates({"x": scores}, aggregate, reps=reps)
     return (point["x"][0], ci["x"][0, 0], ci["x"][1, 0]), (point["x"][1], ci["x"][0, 1], ci["x"][1, 1])
+
+
+def packaged_report(folders: list[Path], reps: int = BOOTSTRAP_REPS) -> str:
+    """
+    The aggregate table of the packaged entries (VBPPE's and EPHE-RW's, each task's from the runs of the name that
+    runs it, :func:`packaged_names`) and ARS's zoo entry over all tasks, from the first of ``folders`` that has each
+    name's runs of a task (``--packaged``).
+    """
+    runs: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
+    for folder in folders:
+        for key, seeds in load_runs(folder).items():
+            runs.setdefault(key, seeds)
+    finals: dict[str, dict[str, np.ndarray]] = {}
+    missing: list[str] = []
+    for algo in ("vbppe", "ephe_rw", "ars"):
+        tasks: dict[str, np.ndarray] = {}
+        for task in TASKS:
+            names = ("ars",) if algo == "ars" else packaged_names(algo, task)
+            name = next((name for name in names if (name, task) in runs), None)
+            if name is not None:
+                tasks[task] = np.array([[d["eval_return"][-1]] for d in runs[name, task]])
+        if len(tasks) == len(TASKS):
+            finals[algo] = tasks
+        else:
+            missing.append(f"{algo} (no runs of {', '.join(t for t in TASKS if t not in tasks)})")
+    if not finals:
+        return "no packaged entry has runs of every task"
+    lines = _aggregate(finals, list(finals), list(TASKS), random_scores(folders[0]), reps)[0]
+    if missing:
+        lines.append(f"\nNot in the aggregate: {'; '.join(missing)}.")
+    return "\n".join(lines).lstrip("\n")
 
 
 def _aggregate(
@@ -763,7 +844,17 @@ def main(argv: list[str] | None = None) -> None:
         "first --tasks task before the next",
     )
     parser.add_argument("--compare-algos", nargs="*", default=["vbppe", "ephe_rw", "ars"], choices=list(ALGOS))
+    parser.add_argument(
+        "--packaged",
+        type=Path,
+        nargs="*",
+        default=None,
+        help="print the aggregate of the packaged entries and ARS's from these folders' runs (nothing run), then stop",
+    )
     args = parser.parse_args(argv)
+    if args.packaged:
+        print(packaged_report(args.packaged))
+        return
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
     if args.ray_workers < 0:

@@ -54,7 +54,7 @@ def train_and_score(
         raise ValueError(f"score must be one of {SCORES}, not {score!r}")
     from benchmarks.mujoco import build, evaluate
 
-    model, env = build(algo, env_id, seed, overrides=params)
+    model, env = build(algo, env_id, seed, overrides=params, packaged=True)
     snapshot = WithinBudget(steps) if score == "within-budget" else None
     model.learn(steps, callback=snapshot)
     if snapshot is not None and model.num_timesteps > steps:

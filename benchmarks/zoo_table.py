@@ -26,9 +26,10 @@ classic-control and Box2D tasks the zoo trains ARS on, 5 seeds each, at the zoo'
   project's score at the last evaluation within the budget (:func:`within_budget`), the number of
   seeds at or above the task's target (:data:`TARGETS`), and the zoo's published one-run ARS number
   (:data:`ZOO_PUBLISHED`); the zoo-format rows (``| algo | env_id | mean_reward | std_reward | n_timesteps |
-  eval_timesteps | eval_episodes |``, one per run); the MuJoCo rows from ``results/mujoco_issue23`` (the MuJoCo
-  benchmark's IQMs of final scores, :func:`mujoco_rows`), so that one page shows every task; and the curves (IQM over
-  seeds of the project's evaluation against env steps).
+  eval_timesteps | eval_episodes |``, one per run); the MuJoCo rows from ``results/mujoco_issue33`` and
+  ``results/mujoco_issue23`` (the MuJoCo benchmark's IQMs of final scores of the packaged entries,
+  :func:`mujoco_rows`), so that one page shows every task; and the curves (IQM over seeds of the project's evaluation
+  against env steps).
 
 Each (algorithm, task, seed) writes ``runs/<algo>_<task>_seed<s>.csv`` when it finishes (the curve; the last row also
 carries the zoo-way score); a rerun skips what exists or is packed in ``runs.tar.xz``. Runs are ordered task by task
@@ -47,6 +48,7 @@ import argparse
 import io
 import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -57,7 +59,9 @@ from benchmarks._runs import read_curve, run_all, write_rows
 from benchmarks.mujoco import run_files
 
 RESULTS = Path(__file__).resolve().parent / "results" / "zoo_table"
-MUJOCO_RESULTS = Path(__file__).resolve().parent / "results" / "mujoco_issue23"
+#: The MuJoCo folders whose runs give the MuJoCo rows (the first that has a name's runs of a task): issue 33's (VBPPE's
+#: packaged entries of 0.4.0 on Hopper, HalfCheetah and Walker2d), then issue 23's (ARS, EPHE-RW and the other entries).
+MUJOCO_RESULTS = tuple(Path(__file__).resolve().parent / "results" / name for name in ("mujoco_issue33", "mujoco_issue23"))
 #: BipedalWalker-v3's budget for every algorithm: the zoo's ARS entry's 1e8 steps would take about 8 h per run here.
 BIPEDAL_BUDGET = 1_000_000
 #: task -> env-step budget of every algorithm: the zoo's ARS budgets (``ars.yml``), BipedalWalker's excepted.
@@ -298,17 +302,24 @@ def within_budget(seeds: list[dict[str, np.ndarray]], budget: int) -> np.ndarray
     return np.array([d["eval_return"][d["timesteps"] <= budget][-1] for d in seeds], dtype=float)
 
 
-def mujoco_rows(folder: Path = MUJOCO_RESULTS, reps: int = BOOTSTRAP_REPS) -> list[str]:
-    """The MuJoCo benchmark's rows (its final scores: 10 deterministic episodes at the end), in this page's table."""
+def mujoco_rows(folders: Sequence[Path] = MUJOCO_RESULTS, reps: int = BOOTSTRAP_REPS) -> list[str]:
+    """
+    The MuJoCo benchmark's rows (its final scores: 10 deterministic episodes at the end), in this page's table: per
+    task, ARS's zoo entry and the packaged VBPPE and EPHE-RW entries, each from the runs of the benchmark's name that
+    runs that entry (:func:`benchmarks.mujoco.packaged_names`) in the first of ``folders`` that has them.
+    """
     from benchmarks import mujoco
 
-    if not folder.exists():
-        return []
-    runs = mujoco.load_runs(folder)
+    runs: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
+    for folder in folders:
+        if folder.exists():
+            for key, seeds in mujoco.load_runs(folder).items():
+                runs.setdefault(key, seeds)
     lines = []
     for task in mujoco.TASKS:
         for algo in ALGOS:
-            seeds = runs.get((algo, task), [])
+            names = ("ars",) if algo == "ars" else mujoco.packaged_names(algo, task)
+            seeds = next((runs[name, task] for name in names if (name, task) in runs), [])
             if not seeds:
                 continue
             finals = np.array([d["eval_return"][-1] for d in seeds])
@@ -321,7 +332,7 @@ def mujoco_rows(folder: Path = MUJOCO_RESULTS, reps: int = BOOTSTRAP_REPS) -> li
     return lines
 
 
-def report(out: Path, reps: int = BOOTSTRAP_REPS, mujoco: Path | None = MUJOCO_RESULTS) -> str:
+def report(out: Path, reps: int = BOOTSTRAP_REPS, mujoco: Sequence[Path] | None = MUJOCO_RESULTS) -> str:
     """The page's tables (``table.md``), the zoo-format rows (``zoo_format.md``) and the curves (``curves.png``)."""
     runs = load_runs(out)
     if not runs:
@@ -367,8 +378,11 @@ def report(out: Path, reps: int = BOOTSTRAP_REPS, mujoco: Path | None = MUJOCO_R
         lines += extra
         lines += [
             "",
-            f"MuJoCo rows: `benchmarks/results/{mujoco.name if mujoco else ''}` (`benchmarks/mujoco.py`'s protocol: "
-            "its budgets, its final scores of 10 episodes; no zoo-way evaluation there).",
+            "MuJoCo rows: the packaged entries' runs in "
+            + " and ".join(f"`benchmarks/results/{folder.name}`" for folder in mujoco or [])
+            + " (`benchmarks/mujoco.py`'s protocol: its budgets, its final scores of 10 episodes; no zoo-way evaluation "
+            "there; VBPPE's Hopper-v5, HalfCheetah-v5 and Walker2d-v5 rows are its entries of 0.4.0, "
+            "`vbppe_ars_clipup_tuned`'s runs).",
         ]
     out.mkdir(parents=True, exist_ok=True)
     (out / "zoo_format.md").write_text("\n".join(zoo_format) + "\n")
@@ -442,7 +456,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--output", type=Path, default=RESULTS)
     parser.add_argument("--report-only", action="store_true")
     parser.add_argument("--smoke", action="store_true", help="600 steps per run, 1 seed, short evaluations")
-    parser.add_argument("--mujoco", type=Path, default=MUJOCO_RESULTS, help="the MuJoCo results folder whose rows to add")
+    parser.add_argument(
+        "--mujoco", type=Path, nargs="*", default=list(MUJOCO_RESULTS), help="the MuJoCo results folders whose rows to add"
+    )
     args = parser.parse_args(argv)
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")

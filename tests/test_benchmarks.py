@@ -391,6 +391,55 @@ def test_mujoco_names_of_the_same_run_share_its_file(tmp_path):
     assert mujoco.load_runs(out)["vbppe_ars_clipup_tuned", "Hopper-v5"][0]["eval_return"].tolist() == [1.0]
 
 
+def test_mujoco_packaged_entries_are_runs_of_named_settings():
+    """The packaged VBPPE entries are the benchmark's names: 0.4.0's MuJoCo entries are the evaluated ARS-like setting."""
+    pytest.importorskip("rl_zoo3")
+    from benchmarks import mujoco
+    from sb3_vbppe.zoo import load_entry
+
+    for task in mujoco.TASKS:
+        names = mujoco.packaged_names("vbppe", task)
+        if task in mujoco.VBPPE_0_3_ENTRIES:
+            assert "vbppe_ars_clipup_tuned" in names and "vbppe" not in names, task
+            assert load_entry("vbppe", task)["step_control"].startswith("ClipUpStep(")
+        else:
+            assert names[0] == "vbppe" and "vbppe_ars_clipup_tuned" not in names, task
+        assert mujoco.packaged_names("ephe_rw", task)[0] == "ephe_rw"
+    # a tuning trial (benchmarks.tune) starts from the packaged entry; with common random numbers its own J * K envs
+    trial, env = mujoco.build("vbppe", "Hopper-v5", 0, overrides=dict(population_size=10), packaged=True)
+    assert env.num_envs == 10 and trial.common_random_numbers and trial.population_size == 10
+    assert repr(trial.step_control) == load_entry("vbppe", "Hopper-v5")["step_control"]
+    env.close()
+    # the benchmark's `vbppe` keeps 0.3.0's entry, which its recorded runs used (and every variant is built on)
+    hopper = mujoco.zoo_entry("vbppe", "Hopper-v5")
+    assert hopper["n_eval_episodes"] == 4 and hopper["init_std"] == 0.25 and "step_control" not in hopper
+    assert mujoco.zoo_entry("vbppe", "Walker2d-v5")["alive_bonus_offset"] == -1
+    assert mujoco.zoo_entry("vbppe", "Swimmer-v5") == load_entry("vbppe", "Swimmer-v5")
+
+
+def test_mujoco_packaged_report_reads_each_task_from_the_name_that_runs_its_entry(tmp_path):
+    pytest.importorskip("rliable")
+    pytest.importorskip("rl_zoo3")
+    from benchmarks import mujoco
+
+    out = tmp_path / "study"
+    (out / "runs").mkdir(parents=True)
+    (out / "random_scores.csv").write_text("task,random\n" + "".join(f"{t},0.0\n" for t in mujoco.TASKS))
+    for task in mujoco.TASKS:
+        for name, fraction in ((mujoco.packaged_names("vbppe", task)[-1], 0.5), ("vbppe", 0.1), ("ars", 0.25)):
+            for seed in range(2):
+                row = dict(timesteps=1, eval_return=fraction * mujoco.REFERENCE_SCORES[task], eval_std=0.0,
+                           eval_mean_policy=0.0, wall_seconds=1.0)  # fmt: skip
+                mujoco.write_rows(out / "runs" / f"{name}_{task}_seed{seed}.csv", mujoco.COLUMNS, [row])
+    text = mujoco.packaged_report([out], reps=50)
+    # VBPPE's packaged entry: 0.5 on the tasks of 0.4.0's entries (their variant's runs), 0.1 (0.3.0's) on the others
+    share = len(mujoco.VBPPE_0_3_ENTRIES) / len(mujoco.TASKS)
+    vbppe_row = next(line for line in text.splitlines() if line.startswith("| vbppe |"))
+    assert vbppe_row.split("|")[3].strip().startswith(f"{0.5 * share + 0.1 * (1 - share):.3f} ")  # the mean
+    assert "| ars | 0.250 [0.250, 0.250]" in text
+    assert "Not in the aggregate: ephe_rw (no runs of " in text
+
+
 def test_mujoco_intervals_depend_on_their_scores_alone():
     """Each row's bootstrap is seeded on its own: the same scores give the same interval whatever came before."""
     pytest.importorskip("rliable")

@@ -175,9 +175,11 @@ def test_train_reads_packaged_hyperparameters(tmp_path):
 def test_mujoco_entry_trains_through_the_zoo(algo, tmp_path):
     """The benchmark's entries (LinearPolicy, observation normalisation) run through ``python -m sb3_vbppe.zoo``."""
     args = ["--algo", algo, "--env", "Hopper-v5", "-n", "2000", "--seed", "0", "--eval-freq", "-1", "-f", str(tmp_path)]
-    zoo(*args, "-params", "n_envs:4", cwd=tmp_path)
+    zoo(*args, cwd=tmp_path)  # the entry's own 16 envs (VBPPE's, with common random numbers, must be J * K)
     config = load_config(tmp_path / algo / "Hopper-v5_1" / "Hopper-v5" / "config.yml")
     assert config["policy"] == "LinearPolicy" and config["normalize_observations"] is True
+    if algo == "vbppe":  # 0.4.0's entry: the evaluated ARS-like setting with its step control
+        assert config["step_control"] == "ClipUpStep(max_speed=0.02, scale_rate=0.0)" and config["mirrored_sampling"]
     model = ZOO_ALGOS[algo].load(tmp_path / algo / "Hopper-v5_1" / "Hopper-v5.zip")
     assert float(model.policy.obs_normalizer.count) > 0
 
@@ -421,7 +423,8 @@ def test_shipped_hyperparameters_construct():
             params = load_entry(algo, env_id)
             n_envs = params.pop("n_envs")
             params.pop("n_timesteps")
-            model = ZOO_ALGOS[algo](params.pop("policy"), make_vec_env(env_id, n_envs=min(n_envs, 2)), **params)
+            envs = n_envs if params.get("common_random_numbers") else min(n_envs, 2)  # CRN in process: J * K envs
+            model = ZOO_ALGOS[algo](params.pop("policy"), make_vec_env(env_id, n_envs=envs), **params)
             assert model.population_size * model.n_eval_episodes >= n_envs
 
 

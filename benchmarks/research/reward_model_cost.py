@@ -24,10 +24,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import torch as th
 
 import sb3_vbppe.vbppe.reward_models as reward_models_module
+from benchmarks.mujoco import zoo_entry
 from sb3_vbppe import VBPPE, IterationCallback
 from sb3_vbppe.common.base import ParameterExplorationAlgorithm
 from sb3_vbppe.vbppe import GaussianProcess
-from sb3_vbppe.zoo import load_entry
 
 #: (name, env id, zoo entry's env, overrides, iterations)
 CASES: list[tuple[str, str, dict[str, Any], int]] = [
@@ -60,7 +60,7 @@ def measure(env_id: str, overrides: dict[str, Any], iterations: int, history: in
         kwargs: dict[str, Any] = {}
         env: Any = make_vec_pendulum(overrides["population_size"] * overrides["n_eval_episodes"], seed=0)
     else:
-        entry = load_entry("vbppe", env_id)
+        entry = zoo_entry("vbppe", env_id)  # the entry its recorded measurements used (0.3.0 on Hopper, HalfCheetah)
         kwargs = {k: v for k, v in entry.items() if k not in ("n_timesteps", "policy", "n_envs", "normalize")}
         env = env_id
     kwargs |= overrides | dict(reward_model=GaussianProcess(history=history), seed=0)
@@ -77,7 +77,7 @@ def measure(env_id: str, overrides: dict[str, Any], iterations: int, history: in
     reward_models_module.regression_estimate = timed  # type: ignore[assignment]  # the same call, timed
     rows: list[tuple[float, float]] = []
     try:
-        policy = "MlpPolicy" if env_id == "Pendulum-v1" else load_entry("vbppe", env_id).get("policy", "MlpPolicy")
+        policy = "MlpPolicy" if env_id == "Pendulum-v1" else zoo_entry("vbppe", env_id).get("policy", "MlpPolicy")
         model = VBPPE(policy, env, **kwargs)
         model.learn(10**12, callback=_Times(rows, iterations), log_interval=None)
     finally:

@@ -62,43 +62,64 @@ InvertedDoublePendulum-v5:
   normalize_observations: False
   policy_kwargs: "dict(net_arch=[16], activation_fn=nn.Tanh)"
 
-# Hopper-v5 without ARS's alive_bonus_offset: -1. With it, VBPPE's tuning trials (seed 100, 1e6 steps) mostly stayed
-# below the ~1000 that a standing Hopper earns; without it they reached ~1000 (benchmarks/results/tuning/README.md).
-# The benchmark's seed-0 runs with the offset (3e6 steps, VBPPE 629.7, EPHE-RW 153.5, against 1027.5 and 406.6
-# without) agree, but an evaluation seed does not choose an entry: the tuning trials do.
+# Hopper-v5, HalfCheetah-v5 and Walker2d-v5 (0.4.0): VBPPE set up as ARS searches (benchmarks/results/step_control.md,
+# issue 33), the setting `vbppe_ars_clipup_tuned` of benchmarks/mujoco.py: ARS's linear policy and width (init_std
+# 0.025, its delta_std) held fixed by ClipUpStep(scale_rate=0), which moves the location along eq. (6)'s direction by
+# at most max_speed per iteration (chosen per task on the tuning seeds 100-101: 0.02 on Hopper and Walker2d, 0.05 on
+# HalfCheetah); J = 16 mirrored candidates of one episode, each scored by its own return (SampleMean()), with common
+# random numbers; the alive bonus cancelled in the fitness (alive_bonus_offset: -1, as the RL Zoo's ARS entries).
+# Evaluated on seeds 0-4 at these budgets (10 deterministic episodes of u* at the end): Hopper 3222 (IQM; the entry
+# of 0.3.0 1341, ARS's zoo entry 2979), Walker2d 2871 (361; ARS 486), HalfCheetah 3884 (1717; ARS 3907). Swimmer-v5
+# and InvertedDoublePendulum-v5 keep their entries: the same setting scored 356 against 347 there (a tie) and 1277
+# against 3254 (a loss). The entries of 0.3.0 (linear, J = 16, K = 4, init_std 0.25, eq. 6's own step and width):
+# VBPPE_0_3_ENTRIES in benchmarks/mujoco.py.
 Hopper-v5:
   n_envs: 16
   n_timesteps: !!float 3e+06
   policy: 'LinearPolicy'
   population_size: 16
-  n_eval_episodes: 4
+  n_eval_episodes: 1
   kl_bound: 0.5
   ess_fraction: 0.5
-  init_std: 0.25
+  init_std: 0.025
   normalize_observations: True
+  common_random_numbers: True
+  mirrored_sampling: True
+  reward_model: 'SampleMean()'
+  step_control: 'ClipUpStep(max_speed=0.02, scale_rate=0.0)'
+  alive_bonus_offset: -1.0
 
 HalfCheetah-v5:
   n_envs: 16
   n_timesteps: !!float 3e+06
   policy: 'LinearPolicy'
   population_size: 16
-  n_eval_episodes: 4
+  n_eval_episodes: 1
   kl_bound: 0.5
   ess_fraction: 0.5
-  init_std: 0.25
+  init_std: 0.025
   normalize_observations: True
+  common_random_numbers: True
+  mirrored_sampling: True
+  reward_model: 'SampleMean()'
+  step_control: 'ClipUpStep(max_speed=0.05, scale_rate=0.0)'
+  alive_bonus_offset: -1.0
 
 Walker2d-v5:
   n_envs: 16
   n_timesteps: !!float 3e+06
   policy: 'LinearPolicy'
   population_size: 16
-  n_eval_episodes: 4
+  n_eval_episodes: 1
   kl_bound: 0.5
   ess_fraction: 0.5
-  init_std: 0.25
+  init_std: 0.025
   normalize_observations: True
-  alive_bonus_offset: -1  # as the RL Zoo's ARS entry: cancels the alive bonus of 1 per step in the fitness
+  common_random_numbers: True
+  mirrored_sampling: True
+  reward_model: 'SampleMean()'
+  step_control: 'ClipUpStep(max_speed=0.02, scale_rate=0.0)'
+  alive_bonus_offset: -1.0  # as the RL Zoo's ARS entry: cancels the alive bonus of 1 per step in the fitness
 
 # Classic control and Box2D at the RL Zoo's ARS budgets, for benchmarks/zoo_table.py (issue 32; Box2D:
 # pip install -e ".[box2d]"). TUNED where the comment says so (CartPole-v1, MountainCar-v0 and MountainCarContinuous-v0: benchmarks.tune on the tuning
