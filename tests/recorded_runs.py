@@ -39,8 +39,8 @@ DATA = pathlib.Path(__file__).parent / "data" / "recorded_runs.npz"
 #: Every recording kept (``recorded_runs*.npz``): each machine replays the one made on it. ``recorded_runs.npz`` was
 #: recorded at commit 139a05f on the first machine, ``recorded_runs_c65a234.npz`` at commit c65a234 on a second one,
 #: before the 0.3.0 redesign, with the reward models' cases added; ``recorded_runs_c65a234_m3.npz`` at commit c65a234
-#: on a third (2026-12-24, c65a234's own recorder in a worktree of that commit: its in-process and Ray cases, not the
-#: reward models' cases, which c65a234's recorder did not have).
+#: on a third (2026-12-24, in a worktree of that commit: its own recorder for its in-process and Ray cases, and its
+#: ``_in_process`` for the reward models' cases in their 0.2.0 spelling, :data:`SPELLING_020`).
 RECORDINGS = sorted(DATA.parent.glob("recorded_runs*.npz"))
 SMALL = dict(population_size=5, n_eval_episodes=4, ensemble_size=3, policy_kwargs=dict(net_arch=[8]), seed=3)
 

@@ -2,7 +2,7 @@
 Every seed's run is bit for bit what it was when it was recorded: ``tests/data/recorded_runs.npz`` at commit 139a05f
 (before the rollout engine was merged into :mod:`sb3_vbppe.rollout`) on one machine, ``recorded_runs_c65a234.npz`` at
 commit c65a234 (before the 0.3.0 redesign, with the reward models' cases in their 0.2.0 spelling) on another, and
-``recorded_runs_c65a234_m3.npz`` at the same commit on a third (without the reward models' cases). Each
+``recorded_runs_c65a234_m3.npz`` at the same commit on a third. Each
 machine replays the recording made on it; the Ray cases are replayed in ``tests/test_distributed.py``. See
 :mod:`tests.recorded_runs` for the cases and for how to record them again.
 """
