@@ -61,7 +61,7 @@ import functools
 import io
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -217,7 +217,7 @@ TRACE_COLUMNS = ["entropy_per_param", "step_global_factor", "step_path_length", 
 #: The packaged VBPPE entries of 0.3.0 for the tasks whose packaged entry has since changed (to
 #: ``vbppe_ars_clipup_tuned``'s, after its evaluation: ``results/step_control.md``). This benchmark's ``vbppe``, and
 #: every variant built on it, keeps them, so that its recorded runs (``mujoco_issue23`` and the studies before) stay
-#: the runs of their names; :func:`packaged_name` says which name runs the packaged entry now.
+#: the runs of their names; :func:`packaged_names` says which names run the packaged entry now.
 VBPPE_0_3_ENTRIES: dict[str, dict[str, Any]] = {
     task: dict(
         n_envs=16,
@@ -555,12 +555,12 @@ def same_runs() -> dict[tuple[str, str], tuple[str, ...]]:
     ``(algo, task) -> others``: the other VBPPE and EPHE-RW names (the base algorithms and :data:`VARIANTS`) whose
     class and entry (:func:`zoo_entry`) on ``task`` are ``algo``'s, so that their run of a seed is ``algo``'s, bit for
     bit. E.g. ``vbppe_ars_clipup_tuned`` is ``vbppe_ars_clipup_s02`` on Hopper-v5 and Walker2d-v5: the runner makes
-    such a run once and the report shows it under every name (:func:`run_files`).
+    such a run once and the report shows it under every name that has runs of its own (:func:`twin_files`).
     """
     names = ("vbppe", "ephe_rw", *VARIANTS)
     twins: dict[tuple[str, str], tuple[str, ...]] = {}
     for task in TASKS:
-        keys = {name: (_base(name), repr(sorted(zoo_entry(name, task).items()))) for name in names}
+        keys = {name: _run_key(name, task) for name in names}
         for name in names:
             others = tuple(other for other in names if other != name and keys[other] == keys[name])
             if others:
@@ -578,11 +578,36 @@ def packaged_names(algo: str, task: str) -> tuple[str, ...]:
     """
     from sb3_vbppe.zoo import load_entry
 
-    packaged = load_entry(algo, task)
-    names = tuple(name for name in (algo, *VARIANTS) if _base(name) == algo and zoo_entry(name, task) == packaged)
+    packaged = (algo, load_entry(algo, task))
+    names = tuple(name for name in (algo, *VARIANTS) if _run_key(name, task) == packaged)
     if not names:
         raise ValueError(f"no name of benchmarks.mujoco runs the packaged {algo} entry of {task}")
     return names
+
+
+def _run_key(name: str, task: str) -> tuple[str, dict[str, Any]]:
+    """What a name's run of ``task`` is made of: its class (:func:`_base`) and its entry (:func:`zoo_entry`)."""
+    return _base(name), zoo_entry(name, task)
+
+
+def packaged_runs(folders: Sequence[Path]) -> dict[tuple[str, str], list[dict[str, np.ndarray]]]:
+    """
+    ``(algo, task) -> runs`` of the packaged VBPPE and EPHE-RW entries and ARS's zoo entry: each from the runs of a
+    name that runs that entry (:func:`packaged_names`) in the first of ``folders`` (those that exist) that has them.
+    """
+    runs: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
+    for folder in folders:
+        if folder.exists():
+            for key, seeds in load_runs(folder).items():
+                runs.setdefault(key, seeds)
+    found: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
+    for algo in ("vbppe", "ephe_rw", "ars"):
+        for task in TASKS:
+            names = ("ars",) if algo == "ars" else packaged_names(algo, task)
+            name = next((name for name in names if (name, task) in runs), None)
+            if name is not None:
+                found[algo, task] = runs[name, task]
+    return found
 
 
 def _load_folder(out: Path) -> dict[tuple[str, str], list[dict[str, np.ndarray]]]:
@@ -687,25 +712,17 @@ def interval_estimates(scores: np.ndarray, reps: int) -> tuple[tuple[float, floa
     return (point["x"][0], ci["x"][0, 0], ci["x"][1, 0]), (point["x"][1], ci["x"][0, 1], ci["x"][1, 1])
 
 
-def packaged_report(folders: list[Path], reps: int = BOOTSTRAP_REPS) -> str:
+def packaged_report(folders: Sequence[Path], reps: int = BOOTSTRAP_REPS) -> str:
     """
     The aggregate table of the packaged entries (VBPPE's and EPHE-RW's, each task's from the runs of the name that
     runs it, :func:`packaged_names`) and ARS's zoo entry over all tasks, from the first of ``folders`` that has each
     name's runs of a task (``--packaged``).
     """
-    runs: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
-    for folder in folders:
-        for key, seeds in load_runs(folder).items():
-            runs.setdefault(key, seeds)
+    runs = packaged_runs(folders)
     finals: dict[str, dict[str, np.ndarray]] = {}
     missing: list[str] = []
     for algo in ("vbppe", "ephe_rw", "ars"):
-        tasks: dict[str, np.ndarray] = {}
-        for task in TASKS:
-            names = ("ars",) if algo == "ars" else packaged_names(algo, task)
-            name = next((name for name in names if (name, task) in runs), None)
-            if name is not None:
-                tasks[task] = np.array([[d["eval_return"][-1]] for d in runs[name, task]])
+        tasks = {t: np.array([[d["eval_return"][-1]] for d in runs[algo, t]]) for t in TASKS if (algo, t) in runs}
         if len(tasks) == len(TASKS):
             finals[algo] = tasks
         else:

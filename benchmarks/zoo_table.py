@@ -310,16 +310,11 @@ def mujoco_rows(folders: Sequence[Path] = MUJOCO_RESULTS, reps: int = BOOTSTRAP_
     """
     from benchmarks import mujoco
 
-    runs: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
-    for folder in folders:
-        if folder.exists():
-            for key, seeds in mujoco.load_runs(folder).items():
-                runs.setdefault(key, seeds)
+    runs = mujoco.packaged_runs(folders)
     lines = []
     for task in mujoco.TASKS:
         for algo in ALGOS:
-            names = ("ars",) if algo == "ars" else mujoco.packaged_names(algo, task)
-            seeds = next((runs[name, task] for name in names if (name, task) in runs), [])
+            seeds = runs.get((algo, task), [])
             if not seeds:
                 continue
             finals = np.array([d["eval_return"][-1] for d in seeds])
