@@ -298,8 +298,8 @@ def build(
     params = {**zoo_entry(algo, task, packaged), **(overrides or {})}
     params.pop("n_timesteps", None)
     n_envs = int(params.pop("n_envs", 1))
-    if overrides and params.get("common_random_numbers") and ray_workers == 0:
-        n_envs = crn_envs(params)  # the overrides' J and K: one env per episode of an iteration
+    if params.get("common_random_numbers") and ray_workers == 0:
+        n_envs = crn_envs(params)  # in process: one env per episode of an iteration, the overrides' J and K included
     normalize = params.pop("normalize", None)
     policy = params.pop("policy")
     env = make_vec_env(task, n_envs=n_envs, seed=seed)
