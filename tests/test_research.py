@@ -180,6 +180,27 @@ def test_step_control_probe_cost_in_training_times_the_step_in_a_run():
         cost_in_training("vbppe_ars_eq6", "Hopper-v5", 0, 2_000)
 
 
+def test_step_control_probe_anchor_offset_runs_with_and_without_the_entry_offset(monkeypatch):
+    """Two runs of the anchor from one seed: the first with its ARS entry's offset, the second with none."""
+    pytest.importorskip("mujoco")
+    pytest.importorskip("cma")
+    pytest.importorskip("rl_zoo3")
+    import benchmarks.mujoco as mujoco
+    from benchmarks.research.step_control_probe import anchor_offset
+
+    used = []
+
+    def fast_evaluate(model, task, seed, env):
+        used.append(model.alive_bonus_offset)
+        return 1.0, 0.0
+
+    monkeypatch.setattr(mujoco, "evaluate", fast_evaluate)
+    lines = anchor_offset("sepcma", "Hopper-v5", 0, 300).splitlines()
+    assert used == [-1.0, 0.0]  # Hopper's ARS entry cancels the alive bonus
+    assert "alive_bonus_offset -1:" in lines[0] and "alive_bonus_offset 0:" in lines[1]
+    assert all(int(line.split(" steps in ")[0].rsplit(" ", 1)[1]) >= 300 for line in lines)
+
+
 def test_step_control_probe_mujoco_traces_reads_the_run_files(tmp_path):
     """The ablation table: per variant and task, the median final score and the traces' medians at the marks."""
     from benchmarks.mujoco import COLUMNS, TRACE_COLUMNS

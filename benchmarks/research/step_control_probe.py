@@ -7,6 +7,8 @@ path length over one Pendulum run, and the MuJoCo ablation's traces (read from t
     python -m benchmarks.research.step_control_probe trace --variant vbppe_pooled_noise_j52_csa_d4 --seed 0
     python -m benchmarks.research.step_control_probe mujoco-traces benchmarks/results/mujoco_issue33 \
         benchmarks/results/mujoco_issue23 --tasks Hopper-v5 Walker2d-v5
+    python -m benchmarks.research.step_control_probe anchor-offset --variant sepcma --task Walker2d-v5 \
+        --seed 100 --budget 1000000
 """
 
 from __future__ import annotations
@@ -158,9 +160,40 @@ def mujoco_traces(folders: list[Path], tasks: list[str]) -> str:
     return "\n".join(lines)
 
 
+def anchor_offset(algo: str, task: str, seed: int, budget: int) -> str:
+    """
+    An anchor of ``benchmarks.anchors`` (``sepcma``, ``pgpe``) on ``task`` twice from the same seed: with its ARS
+    entry's ``alive_bonus_offset`` in the fitness (as the benchmark runs it) and with none; each run's final score
+    as the benchmark's (10 fresh deterministic episodes of the centre) and its mean episode length in training.
+    """
+    import torch as th
+
+    from benchmarks.mujoco import LINEAR_SEARCHES, evaluate
+
+    th.set_num_threads(1)
+    lines = []
+    for offset in (None, 0.0):
+        search = LINEAR_SEARCHES[algo](task, seed)
+        used = search.alive_bonus_offset if offset is None else offset
+        search.alive_bonus_offset = used
+        iterations = [0]
+
+        def count(counter: list[int] = iterations) -> None:
+            counter[0] += 1
+
+        search.learn(budget, count)
+        score, spread = evaluate(search, task, seed, search.env)
+        lines.append(
+            f"{algo} {task} seed {seed}, {budget} steps, alive_bonus_offset {used:g}: final {score:.1f} (std {spread:.1f});"
+            f" {search.num_timesteps} steps in {iterations[0]} iterations"
+        )
+        print(lines[-1], flush=True)
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("what", choices=["cost", "cost-in-training", "trace", "mujoco-traces"])
+    parser.add_argument("what", choices=["cost", "cost-in-training", "trace", "mujoco-traces", "anchor-offset"])
     parser.add_argument("folders", nargs="*", type=Path, help="mujoco-traces: the MuJoCo results folders to read")
     parser.add_argument("--tasks", nargs="*", default=["Hopper-v5", "Walker2d-v5"])
     parser.add_argument("--variant", default="vbppe_pooled_noise_j52_csa_d4")
@@ -173,6 +206,8 @@ def main() -> None:
         cost()
     elif args.what == "cost-in-training":
         print(cost_in_training(args.variant, args.task, args.seed, args.steps))
+    elif args.what == "anchor-offset":
+        anchor_offset(args.variant, args.task, args.seed, args.budget)
     elif args.what == "mujoco-traces":
         print(mujoco_traces(args.folders, args.tasks))
     else:
