@@ -17,9 +17,12 @@ import argparse
 import csv
 import io
 import multiprocessing
+import os
+import socket
 import tarfile
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
@@ -53,6 +56,49 @@ def run_all(jobs: Sequence[Any], run_one: Callable[[Any], str], workers: int) ->
         for summary in pool.imap_unordered(run_one, jobs):
             print(f"done: {summary}  [{time.time() - start:.0f} s]", flush=True)
     print(f"all runs finished in {time.time() - start:.0f} s wall-clock", flush=True)
+
+
+def _alive(pid: int) -> bool:
+    """Whether a process ``pid`` runs on this host."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it exists, under another user
+        return True
+    return True
+
+
+@contextmanager
+def claim(path: Path) -> Iterator[bool]:
+    """
+    Claim the run whose result file is ``path`` for this process, so that two runner processes given one results
+    folder (two shells, two machines on a shared disk) do not make the same run: yields ``True`` with the claim held
+    (a file ``<path>.claim`` naming this host and process, created exclusively, removed at the end), ``False`` if
+    another live process holds it. A claim left by a process of this host that has died (killed mid-run) is taken
+    over; one from another host is left to that host (remove the file by hand if that machine is gone).
+    """
+    lock = path.with_name(path.name + ".claim")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    me = f"{socket.gethostname()} {os.getpid()}"
+    for _ in range(2):  # the second try after removing a dead process's claim
+        try:
+            descriptor = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            host, _, pid = lock.read_text().partition(" ") if lock.exists() else ("", "", "")
+            if host == socket.gethostname() and pid.strip().isdigit() and not _alive(int(pid)):
+                lock.unlink(missing_ok=True)
+                continue
+            yield False
+            return
+        with os.fdopen(descriptor, "w") as file:
+            file.write(me)
+        try:
+            yield True
+        finally:
+            lock.unlink(missing_ok=True)
+        return
+    yield False
 
 
 class EachIteration(IterationCallback):

@@ -68,7 +68,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from benchmarks._runs import archived_files, run_all, write_rows
+from benchmarks._runs import archived_files, claim, run_all, write_rows
 from benchmarks.anchors import PGPE, SEPCMA, ClippedLinearPolicy, LinearSearch, PGPEClipUp, SepCMA  # noqa: F401 (re-exported)
 
 RESULTS = Path(__file__).resolve().parent / "results" / "mujoco"
@@ -364,7 +364,22 @@ def evaluate(
 
 
 def run_one(job: tuple[str, str, int, int, int, int, Path, int, str | None]) -> str:
-    """Train one (algorithm, task, seed) with evaluations; write its CSV."""
+    """
+    Train one (algorithm, task, seed) with evaluations and write its CSV, unless another runner process on the same
+    folder has made it (or a name that makes the same run has) since this one listed its jobs, or is making it now
+    (:func:`benchmarks._runs.claim`).
+    """
+    algo, task, seed, out = job[0], job[1], job[2], job[6]
+    name = f"{algo}_{task}_seed{seed}.csv"
+    with claim(out / "runs" / name) as mine:
+        done = set(run_files(out))
+        if not mine or name in done or name in twin_files({other: "" for other in done}):
+            return f"{algo} {task} seed {seed}: skipped (made or being made by another process)"
+        return _run_one(job)
+
+
+def _run_one(job: tuple[str, str, int, int, int, int, Path, int, str | None]) -> str:
+    """:func:`run_one`'s run."""
     algo, task, seed, budget, eval_every, episodes, out, ray_workers, ray_address = job
     from stable_baselines3.common.callbacks import BaseCallback
 

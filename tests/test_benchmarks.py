@@ -547,3 +547,51 @@ def test_an_entrys_step_control_round_trips_through_the_search_space():
     for outside in (ClipUpStep(max_speed=0.05, scale_rate=0.5), ClipUpStep(max_speed=0.05, momentum=0.5)):
         with pytest.raises(ValueError, match="not in the search space"):
             _step_control_params(outside)
+
+
+def test_claim_keeps_a_run_to_one_process_and_takes_over_a_dead_ones(tmp_path):
+    """Two runner processes on one folder: a live claim is respected, a dead process's claim on this host is not."""
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    from benchmarks._runs import claim
+
+    path = tmp_path / "runs" / "a_Hopper-v5_seed0.csv"
+    lock = path.with_name(path.name + ".claim")
+    with claim(path) as mine:
+        assert mine and lock.read_text() == f"{socket.gethostname()} {os.getpid()}"
+        with claim(path) as again:  # held (by this live process)
+            assert not again
+    assert not lock.exists()  # released at the end
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    lock.write_text(f"{socket.gethostname()} {int(dead.stdout)}")  # a process killed mid-run
+    with claim(path) as mine:
+        assert mine
+    lock.write_text(f"another-host-{socket.gethostname()} 1")  # another machine's claim is left to it
+    with claim(path) as mine:
+        assert not mine
+    assert lock.exists()
+    lock.unlink()
+    with pytest.raises(RuntimeError), claim(path) as mine:  # a failed run releases its claim too
+        raise RuntimeError("the run failed")
+    assert not lock.exists()
+
+
+def test_mujoco_run_one_skips_a_run_another_process_made_or_is_making(tmp_path, monkeypatch):
+    """The runner's job list is made at its start; each run checks again before it starts."""
+    from benchmarks import mujoco
+    from benchmarks._runs import claim
+
+    made = []
+    monkeypatch.setattr(mujoco, "_run_one", lambda job: made.append(job[:3]) or "ran")
+    job = ("ars", "Hopper-v5", 0, 1_000, 100, 1, tmp_path, 0, None)
+    assert mujoco.run_one(job) == "ran" and made == [("ars", "Hopper-v5", 0)]
+    row = [dict(timesteps=1_000, eval_return=1.0, eval_std=0.0, eval_mean_policy="", wall_seconds=1.0)]
+    mujoco.write_rows(tmp_path / "runs" / "ars_Hopper-v5_seed0.csv", mujoco.COLUMNS, row)  # another process made it
+    assert "skipped" in mujoco.run_one(job) and len(made) == 1
+    other = ("ars", "Hopper-v5", 1, 1_000, 100, 1, tmp_path, 0, None)
+    with claim(tmp_path / "runs" / "ars_Hopper-v5_seed1.csv"):  # being made by another (here: this) process
+        assert "skipped" in mujoco.run_one(other)
+    assert len(made) == 1 and mujoco.run_one(other) == "ran"
