@@ -372,8 +372,7 @@ def run_one(job: tuple[str, str, int, int, int, int, Path, int, str | None]) -> 
     algo, task, seed, out = job[0], job[1], job[2], job[6]
     name = f"{algo}_{task}_seed{seed}.csv"
     with claim(out / "runs" / name) as mine:
-        done = set(run_files(out))
-        if not mine or name in done or name in twin_files({other: "" for other in done}):
+        if not mine or name in made_runs(out):
             return f"{algo} {task} seed {seed}: skipped (made or being made by another process)"
         return _run_one(job)
 
@@ -537,6 +536,15 @@ def run_files(out: Path) -> dict[str, str]:
     texts = {name: data.decode() for name, data in archived_files(out, "runs").items()}
     texts |= {path.name: path.read_text() for path in (out / "runs").glob("*_seed*.csv")}
     return texts
+
+
+def made_runs(out: Path) -> set[str]:
+    """
+    The run file names a rerun skips: those in ``runs/`` and the packed ``runs.tar.xz`` (:func:`run_files`), and those
+    that another name making the same run has made (:func:`twin_files`).
+    """
+    done = set(run_files(out))
+    return done | set(twin_files({name: "" for name in done}))
 
 
 def twin_files(texts: dict[str, str], names: set[str] | None = None) -> dict[str, str]:
@@ -905,8 +913,7 @@ def main(argv: list[str] | None = None) -> None:
         order = [(s, t) for s in seeds for t in args.tasks]
         if args.order == "tasks":
             order = [(s, t) for t in args.tasks for s in seeds]
-        done = set(run_files(out))  # runs/ and the packed runs.tar.xz: a rerun skips both
-        done |= set(twin_files({name: "" for name in done}))  # and a run that another name has made
+        done = made_runs(out)
         jobs = [
             (algo, task, seed, budget_of(task), max(budget_of(task) // points, 1), episodes, out, *ray)
             for seed, task in order

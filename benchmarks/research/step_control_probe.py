@@ -163,8 +163,8 @@ def mujoco_traces(folders: list[Path], tasks: list[str]) -> str:
 def anchor_offset(algo: str, task: str, seed: int, budget: int) -> str:
     """
     An anchor of ``benchmarks.anchors`` (``sepcma``, ``pgpe``) on ``task`` twice from the same seed: with its ARS
-    entry's ``alive_bonus_offset`` in the fitness (as the benchmark runs it) and with none; each run's final score
-    as the benchmark's (10 fresh deterministic episodes of the centre) and its mean episode length in training.
+    entry's ``alive_bonus_offset`` in the fitness (as the benchmark runs it) and with none; one line per run: its
+    final score as the benchmark's (10 fresh deterministic episodes of the centre), its env steps and iterations.
     """
     import torch as th
 
